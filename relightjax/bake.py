@@ -1,0 +1,106 @@
+"""The offline bake of the original irradiance ``I_o`` (paper section 4.1), once per photo.
+
+Accuracy is what matters here, not speed: soft sun shadows by seeded, stratified Monte Carlo
+over the sun's disc (``angular_diameter_deg``), optional sky occlusion, point lights with
+shadows. Besides ``I_o`` the bake keeps every light's *unit* term and the sky map, so the
+:class:`~relightjax.relight.Relighter` can reuse whatever a new lighting does not change (and
+relighting with the original lighting returns the photo exactly).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .geometry import Geometry
+from .irradiance import (Surface, combine, point_term, soft_sun_term, sky_visibility, sphere_directions,
+                         sun_cone_samples)
+from .lights import Lighting
+from .raster import GBuffer
+from .shadow import offset_points
+
+
+@dataclasses.dataclass(frozen=True)
+class BakeOptions:
+    """``sun_samples``: directions per sun with angular size (1 = hard shadows);
+    ``sky_samples``: sky directions for sky occlusion (0 = the paper's constant ambient);
+    ``seed``: the Monte Carlo seed; ``shadows``: False gives unshadowed irradiance."""
+
+    sun_samples: int = 64
+    sky_samples: int = 0
+    seed: int = 0
+    shadows: bool = True
+
+
+class Bake(eqx.Module):
+    """Result of :func:`bake` for an ``H x W`` G-buffer with S suns and P point lights.
+
+    ``irradiance (H, W, 3)`` the original irradiance ``I_o``; ``sky (H, W)`` sky visibility
+    (ones for constant ambient); ``sun_terms (S, H, W)``, ``point_terms (P, H, W)`` unit terms;
+    ``lighting`` the original lighting; ``sun_samples``/``sky_samples`` as baked.
+    """
+
+    irradiance: Float[Array, "H W 3"]
+    sky: Float[Array, "H W"]
+    sun_terms: Float[Array, "S H W"]
+    point_terms: Float[Array, "P H W"]
+    lighting: Lighting
+    sun_samples: int = eqx.field(static=True, default=1)
+    sky_samples: int = eqx.field(static=True, default=0)
+
+
+def surface_from_gbuffer(gb: GBuffer) -> Surface:
+    """Flatten a G-buffer into shadow-ray-ready :class:`Surface` samples (N = H * W)."""
+    n = gb.normal.reshape(-1, 3)
+    p = offset_points(gb.position_internal.reshape(-1, 3), n)
+    return Surface(position=p, normal=n, tri=gb.tri_id.reshape(-1), valid=gb.valid.reshape(-1))
+
+
+def to_internal_points(geom: Geometry, p: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
+    return (p - jnp.asarray(geom.centre, p.dtype)) / jnp.asarray(geom.scale, p.dtype)
+
+
+_soft = jax.jit(soft_sun_term)
+_point = jax.jit(point_term, static_argnames=("shadows",))
+_sky = jax.jit(sky_visibility)
+_combine = jax.jit(combine)
+
+
+def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions()):
+    """Unit terms and ``I_o`` at arbitrary surface samples: ``(I_o (N,3), sky (N,), suns (S,N), points (P,N))``."""
+    N = surf.position.shape[0]
+    if options.sky_samples > 0 and options.shadows:
+        dirs = jnp.asarray(sphere_directions(options.sky_samples, options.seed))
+        sky = _sky(surf, dirs, geom)
+    else:
+        sky = jnp.where(surf.valid, 1.0, 0.0).astype(jnp.float32)
+    suns = []
+    for i in range(lighting.num_suns):
+        d = np.asarray(lighting.sun_direction[i])
+        a = float(lighting.sun_angular_diameter_deg[i])
+        if options.shadows:
+            dirs = jnp.asarray(sun_cone_samples(d, a, options.sun_samples, options.seed + 1000 + i))
+            suns.append(_soft(surf, dirs, geom))
+        else:
+            cos = jnp.maximum(surf.normal @ jnp.asarray(d, jnp.float32), 0.0)
+            suns.append(jnp.where(surf.valid, cos, 0.0))
+    points = [_point(surf, to_internal_points(geom, lighting.point_position[j]), geom, shadows=options.shadows)
+              for j in range(lighting.num_points)]
+    sun_terms = jnp.stack(suns) if suns else jnp.zeros((0, N), jnp.float32)
+    point_terms = jnp.stack(points) if points else jnp.zeros((0, N), jnp.float32)
+    I = _combine(lighting.ambient, sky, lighting.sun_irradiance, sun_terms, lighting.point_intensity, point_terms)
+    return I, sky, sun_terms, point_terms
+
+
+def bake(gb: GBuffer, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions()) -> Bake:
+    """Bake the original irradiance map ``I_o`` of the photo's pixels (once, offline)."""
+    H, W = gb.shape
+    I, sky, st, pt = bake_surface(surface_from_gbuffer(gb), geom, lighting, options)
+    return Bake(irradiance=I.reshape(H, W, 3), sky=sky.reshape(H, W), sun_terms=st.reshape(lighting.num_suns, H, W),
+                point_terms=pt.reshape(lighting.num_points, H, W), lighting=lighting, sun_samples=options.sun_samples,
+                sky_samples=options.sky_samples)

@@ -1,0 +1,67 @@
+"""Triangles in the internal frame used by the rasteriser and the shadow tester.
+
+float32 loses hits far from the origin (trimesh #2324): every computation runs on coordinates
+recentred on the mesh's bounding-box centre and divided by its bounding radius, so a scene
+translated 1e5 away or scaled by 1e-3 or 1e4 gives the same internal numbers. Offsets, depths
+and distances are converted back to world units by :attr:`Geometry.scale` where needed.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+
+class Geometry(eqx.Module):
+    """Triangle soup in the internal frame, structure of arrays.
+
+    ``v0, v1, v2 (T, 3)`` float32 internal coordinates; ``normal (T, 3)`` unit geometric normals
+    (right-handed winding, zero for degenerate triangles); ``part (T,)`` int32 part index.
+    ``centre (3,)`` and ``scale`` (float) map back: ``world = internal * scale + centre``.
+    """
+
+    v0: Float[Array, "T 3"]
+    v1: Float[Array, "T 3"]
+    v2: Float[Array, "T 3"]
+    normal: Float[Array, "T 3"]
+    part: Int[Array, " T"]
+    centre: tuple[float, float, float] = eqx.field(static=True)
+    scale: float = eqx.field(static=True)
+
+    @property
+    def num_triangles(self) -> int:
+        return int(self.v0.shape[0])
+
+    def to_internal(self, points_world) -> np.ndarray:
+        """World points (..., 3) float64 -> internal float32 (host side, exact recentring)."""
+        p = (np.asarray(points_world, np.float64) - np.asarray(self.centre)) / self.scale
+        return p.astype(np.float32)
+
+    def to_world(self, points_internal) -> np.ndarray:
+        return np.asarray(points_internal, np.float64) * self.scale + np.asarray(self.centre)
+
+
+def prepare_geometry(vertices, faces, face_part=None) -> Geometry:
+    """Build :class:`Geometry` from ``vertices (V, 3)`` and ``faces (F, 3)`` (any float/int dtype).
+
+    Recentring and the normals are computed in float64 before the cast, so far-off or tiny scenes
+    keep their precision.
+    """
+    V = np.asarray(vertices, np.float64).reshape(-1, 3)
+    F = np.asarray(faces, np.int64).reshape(-1, 3)
+    lo, hi = V.min(0), V.max(0)
+    centre = 0.5 * (lo + hi)
+    scale = float(0.5 * np.linalg.norm(hi - lo))
+    if not np.isfinite(scale) or scale <= 0:
+        scale = 1.0
+    P = (V - centre) / scale
+    a, b, c = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
+    n = np.cross(b - a, c - a)
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(ln > 1e-300, n / np.where(ln > 0, ln, 1.0), 0.0)
+    part = np.zeros(len(F), np.int32) if face_part is None else np.asarray(face_part, np.int32)
+    f32 = lambda x: jnp.asarray(x.astype(np.float32))
+    return Geometry(v0=f32(a), v1=f32(b), v2=f32(c), normal=f32(n), part=jnp.asarray(part),
+                    centre=tuple(float(x) for x in centre), scale=scale)

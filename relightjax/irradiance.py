@@ -1,0 +1,148 @@
+"""Irradiance at surface points (the paper's equation for a Lambertian scene), pure JAX.
+
+``I(p) = I_a * sky(p) + sum_i E_i max(0, n.s_i) V_i(p) + sum_j I_j max(0, n.l_j) V_j(p) / r_j^2``
+
+with ``sky(p)`` the cosine-weighted fraction of the sky the point sees (1 on an unoccluded
+surface; the paper's constant ambient is ``sky = 1``), ``V`` the shadow-ray visibility of
+:mod:`relightjax.shadow`, sun directions ``s`` and point-light offsets ``l`` unit vectors, and
+``r`` in world units. Every function takes the points of one image (flattened, ``N``) in the
+geometry's internal frame; per-light terms are *unit* terms (the factor multiplying the
+light's RGB), so a change of intensity or colour only re-weights them. Lights are batched with
+``jax.vmap`` over their own axis.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .geometry import Geometry
+from .lights import safe_normalize
+from .shadow import occluded_directional, occluded_toward_point
+
+
+class Surface(eqx.Module):
+    """Flattened surface samples: what a G-buffer (or the vertices of a mesh) gives.
+
+    ``position (N, 3)`` internal frame, already offset off the surface for shadow rays;
+    ``normal (N, 3)`` unit, facing the viewer; ``tri (N,)`` own triangle (skipped by shadow
+    rays, -1 for none); ``valid (N,)`` bool.
+    """
+
+    position: Float[Array, "N 3"]
+    normal: Float[Array, "N 3"]
+    tri: Int[Array, " N"]
+    valid: Bool[Array, " N"]
+
+
+def sun_term(surf: Surface, direction: Float[Array, "3"], geom: Geometry, shadows: bool = True) -> Float[Array, " N"]:
+    """Unit irradiance ``max(0, n.s) V`` from one directional light; ``direction`` unit."""
+    cos = jnp.maximum(surf.normal @ direction, 0.0)
+    if not shadows:
+        return jnp.where(surf.valid, cos, 0.0)
+    occ = occluded_directional(surf.position, direction, geom, surf.tri)
+    return jnp.where(surf.valid & ~occ, cos, 0.0)
+
+
+def point_term(surf: Surface, position: Float[Array, "3"], geom: Geometry, shadows: bool = True) -> Float[Array, " N"]:
+    """Unit irradiance ``max(0, n.l) V / r^2`` (r in world units) from one point light.
+
+    ``position`` is in the internal frame. A light on or inside a surface (r -> 0) is bounded
+    by a distance floor of 1e-6 of the scene radius instead of turning into Inf.
+    """
+    lvec = position - surf.position
+    r2 = jnp.sum(lvec * lvec, -1)
+    r2 = jnp.maximum(r2, 1e-12)
+    cos = jnp.maximum(jnp.sum(surf.normal * lvec, -1), 0.0) / jnp.sqrt(r2)
+    val = cos / (r2 * jnp.float32(geom.scale) ** 2)
+    if shadows:
+        occ = occluded_toward_point(surf.position, position, geom, surf.tri)
+        val = jnp.where(occ, 0.0, val)
+    return jnp.where(surf.valid, val, 0.0)
+
+
+def sun_cone_samples(direction, angular_diameter_deg: float, n: int, seed: int) -> np.ndarray:
+    """``n`` directions (n, 3) uniformly covering the sun's disc, stratified and jittered.
+
+    Uniform in solid angle over the spherical cap of half-angle ``angular_diameter_deg / 2``
+    around ``direction``; ``n = 1`` or a zero diameter gives the centre direction alone.
+    """
+    d = np.asarray(direction, np.float64)
+    d = d / np.linalg.norm(d)
+    half = math.radians(float(angular_diameter_deg)) / 2
+    if n <= 1 or half <= 0:
+        return d[None].astype(np.float32)
+    rng = np.random.default_rng(seed)
+    m = int(math.ceil(math.sqrt(n)))
+    i, j = np.divmod(np.arange(m * m), m)
+    u = (i + rng.random(m * m)) / m
+    v = (j + rng.random(m * m)) / m
+    sel = rng.permutation(m * m)[:n]
+    u, v = u[sel], v[sel]
+    cos_t = 1 - u * (1 - math.cos(half))
+    sin_t = np.sqrt(np.maximum(0, 1 - cos_t**2))
+    phi = 2 * math.pi * v
+    t1 = np.cross(d, [1.0, 0, 0] if abs(d[0]) < 0.9 else [0, 1.0, 0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(d, t1)
+    out = (cos_t[:, None] * d + sin_t[:, None] * (np.cos(phi)[:, None] * t1 + np.sin(phi)[:, None] * t2))
+    return out.astype(np.float32)
+
+
+def sphere_directions(n: int, seed: int) -> np.ndarray:
+    """``n`` unit directions (n, 3) evenly spread on the sphere: a Fibonacci lattice under a
+    random rotation (seeded), so every bake with the same seed sees the same sky samples."""
+    k = np.arange(n) + 0.5
+    z = 1 - 2 * k / n
+    r = np.sqrt(np.maximum(0, 1 - z * z))
+    phi = k * math.pi * (3 - math.sqrt(5))
+    P = np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+    q = np.random.default_rng(seed).normal(size=(3, 3))
+    Q, _ = np.linalg.qr(q)
+    return (P @ Q.T).astype(np.float32)
+
+
+def soft_sun_term(surf: Surface, dirs: Float[Array, "K 3"], geom: Geometry) -> Float[Array, " N"]:
+    """Mean of :func:`sun_term` over sample directions of the sun's disc (penumbrae).
+
+    ``lax.map`` over the samples keeps memory at one sample's worth.
+    """
+    def one(s):
+        return sun_term(surf, s, geom)
+
+    return jnp.mean(jax.lax.map(one, dirs), axis=0)
+
+
+def sky_visibility(surf: Surface, dirs: Float[Array, "K 3"], geom: Geometry) -> Float[Array, " N"]:
+    """Cosine-weighted fraction of the sky visible from each point, in [0, 1].
+
+    ``sum_k max(0, n.w_k) V(w_k) / sum_k max(0, n.w_k)`` over directions spread on the sphere:
+    exactly 1 for an unoccluded surface whatever the sample count, and it converges to
+    ``(1/pi) int V cos dw`` (a uniform sky's occlusion, the quantity Mitsuba's constant emitter
+    integrates).
+    """
+    def one(w):
+        cos = jnp.maximum(surf.normal @ w, 0.0)
+        occ = occluded_directional(surf.position, w, geom, surf.tri)
+        return jnp.stack([jnp.where(occ, 0.0, cos), cos])
+
+    def body(acc, w):
+        return acc + one(w), None
+
+    acc, _ = jax.lax.scan(body, jnp.zeros((2, surf.position.shape[0]), surf.position.dtype), dirs)
+    return jnp.where(surf.valid & (acc[1] > 0), acc[0] / jnp.where(acc[1] > 0, acc[1], 1.0), 0.0)
+
+
+def combine(ambient: Float[Array, "3"], sky: Float[Array, " N"],
+            sun_rgb: Float[Array, "S 3"], sun_terms: Float[Array, "S N"],
+            point_rgb: Float[Array, "P 3"], point_terms: Float[Array, "P N"]) -> Float[Array, "N 3"]:
+    """RGB irradiance from unit terms: ``I_a sky + sum E_i G_i + sum I_j H_j``, shape (N, 3)."""
+    out = sky[:, None] * ambient[None, :]
+    out = out + jnp.einsum("sn,sc->nc", sun_terms, sun_rgb)
+    out = out + jnp.einsum("pn,pc->nc", point_terms, point_rgb)
+    return out

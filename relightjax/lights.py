@@ -1,0 +1,96 @@
+"""Lights and lightings as small pytrees.
+
+A :class:`Lighting` holds every light of one kind on its own leading array axis (structure of
+arrays), so a whole relight is differentiable with respect to every light parameter and can be
+``jax.vmap``-ed over frames. Units follow ``SCENE_FORMAT.md``: a white Lambertian surface under
+irradiance ``E`` shows pixel value ``E / pi``.
+
+- ambient: the paper's constant ``I_a`` (irradiance on an unoccluded surface from the sky);
+- suns: directional, ``direction`` points from the scene toward the sun (unit), ``irradiance`` on
+  a surface facing the sun, ``angular_diameter_deg`` (> 0 gives penumbrae in the bake);
+- points: ``position`` and radiant ``intensity``; irradiance ``intensity * cos(theta) / r^2``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+
+def safe_normalize(v: Float[Array, "... 3"], eps: float = 1e-30) -> Float[Array, "... 3"]:
+    """Normalise along the last axis; finite value and gradient at the zero vector (returns 0)."""
+    sq = jnp.sum(v * v, axis=-1, keepdims=True)
+    ok = sq > eps
+    # double-where: the untaken branch must not produce NaN in the gradient (jax #1052)
+    inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+    return v * inv
+
+
+class Lighting(eqx.Module):
+    """A lighting: ambient plus any number of suns and point lights (SoA, lights on axis 0).
+
+    Shapes: ``ambient (3,)``, ``sun_direction (S, 3)``, ``sun_irradiance (S, 3)``,
+    ``sun_angular_diameter_deg (S,)``, ``point_position (P, 3)``, ``point_intensity (P, 3)``;
+    S or P may be 0. All float32.
+    """
+
+    ambient: Float[Array, "3"]
+    sun_direction: Float[Array, "S 3"]
+    sun_irradiance: Float[Array, "S 3"]
+    sun_angular_diameter_deg: Float[Array, " S"]
+    point_position: Float[Array, "P 3"]
+    point_intensity: Float[Array, "P 3"]
+
+    @staticmethod
+    def create(
+        ambient=(0.0, 0.0, 0.0),
+        suns=(),
+        points=(),
+    ) -> "Lighting":
+        """Build from plain Python values.
+
+        ``suns``: iterable of ``(direction, irradiance[, angular_diameter_deg])``;
+        ``points``: iterable of ``(position, intensity)``. Sun directions are normalised.
+        """
+        suns = [tuple(s) for s in suns]
+        points = [tuple(p) for p in points]
+        sd = np.array([s[0] for s in suns], np.float64).reshape(-1, 3)
+        n = np.linalg.norm(sd, axis=-1, keepdims=True)
+        sd = sd / np.where(n > 0, n, 1.0)
+        si = np.array([s[1] for s in suns], np.float32).reshape(-1, 3)
+        sa = np.array([s[2] if len(s) > 2 else 0.0 for s in suns], np.float32).reshape(-1)
+        pp = np.array([p[0] for p in points], np.float32).reshape(-1, 3)
+        pi_ = np.array([p[1] for p in points], np.float32).reshape(-1, 3)
+        return Lighting(
+            ambient=jnp.asarray(np.asarray(ambient, np.float32).reshape(3)),
+            sun_direction=jnp.asarray(sd.astype(np.float32)),
+            sun_irradiance=jnp.asarray(si),
+            sun_angular_diameter_deg=jnp.asarray(sa),
+            point_position=jnp.asarray(pp),
+            point_intensity=jnp.asarray(pi_),
+        )
+
+    @property
+    def num_suns(self) -> int:
+        return int(self.sun_direction.shape[0])
+
+    @property
+    def num_points(self) -> int:
+        return int(self.point_position.shape[0])
+
+    def to_dict(self) -> dict:
+        """The ``lighting`` block of SCENE_FORMAT.md (suns first, then point lights)."""
+        lights = []
+        for d, e, a in zip(np.asarray(self.sun_direction), np.asarray(self.sun_irradiance),
+                           np.asarray(self.sun_angular_diameter_deg)):
+            item = {"type": "sun", "direction": [float(x) for x in d],
+                    "irradiance": [float(x) for x in e]}
+            if a > 0:
+                item["angular_diameter_deg"] = float(a)
+            lights.append(item)
+        for p, i in zip(np.asarray(self.point_position), np.asarray(self.point_intensity)):
+            lights.append({"type": "point", "position": [float(x) for x in p],
+                           "intensity": [float(x) for x in i]})
+        return {"ambient": [float(x) for x in np.asarray(self.ambient)], "lights": lights}

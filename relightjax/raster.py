@@ -1,0 +1,226 @@
+"""The camera G-buffer: primary visibility per pixel (pure JAX, jitted), paper section 3.
+
+The rasteriser is an exact primary-ray caster with screen-tile binning (the approach of tiled
+GPU rasterisers, without their sample-grid approximations):
+
+1. *Per triangle* (jitted): the bounding box of its projection onto the undistorted normalised
+   image plane ``(x/z, y/z)``; a triangle with a corner at or behind the camera plane gets the
+   whole screen, conservatively (so nothing needs near-plane clipping and nothing behind the
+   camera is ever drawn: the hit test below only accepts rays inside the triangle's cone).
+2. *Binning* (jitted, two sizes read back to the host): every (triangle, tile) pair whose boxes
+   overlap is listed, sorted by tile, and each tile gets a contiguous range of candidates.
+   Tiles are ``TILE x TILE`` pixels; with lens distortion a tile's box is the box of its
+   pixels' undistorted coordinates, so binning stays exact for any OpenCV distortion.
+3. *Per tile* (jitted, ``lax.map`` over batches of tiles): a loop over the tile's candidates in
+   blocks of ``CAND_BLOCK``; each pixel ray ``C + t D`` is tested against each candidate with
+   the watertight cone test of :mod:`relightjax.shadow` (edge normals seen from the camera
+   centre), keeping the nearest hit (ties go to the lower triangle id).
+
+Work is O(pixels x candidates per tile) instead of O(pixels x triangles), and memory is
+bounded by the tile batch, not by the triangle count.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .camera import Camera
+from .geometry import Geometry
+
+TILE = 16
+CAND_BLOCK = 32
+TILE_BATCH = 64
+NEAR_Z = 1e-7  # internal units: corners nearer the camera plane than this bin conservatively
+
+
+class GBuffer(eqx.Module):
+    """Per-pixel primary visibility for the fixed camera. Shapes for an ``H x W`` image:
+
+    - ``tri_id (H, W)`` int32, -1 where no geometry is seen (background);
+    - ``bary (H, W, 3)`` float32 barycentrics of the hit w.r.t. the triangle's corners;
+    - ``depth (H, W)`` float32 camera-space z in world units (``inf`` on background);
+    - ``position (H, W, 3)`` float32 world position (``0`` on background);
+    - ``position_internal (H, W, 3)`` float32 the same in the geometry's internal frame;
+    - ``normal (H, W, 3)`` float32 unit geometric normal facing the camera (``0`` on background);
+    - ``part (H, W)`` int32 part index, -1 on background.
+    """
+
+    tri_id: Int[Array, "H W"]
+    bary: Float[Array, "H W 3"]
+    depth: Float[Array, "H W"]
+    position: Float[Array, "H W 3"]
+    position_internal: Float[Array, "H W 3"]
+    normal: Float[Array, "H W 3"]
+    part: Int[Array, "H W"]
+
+    @property
+    def valid(self):
+        return self.tri_id >= 0
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.tri_id.shape)
+
+
+def _tile_boxes(xy: np.ndarray, tile: int):
+    """Per-tile boxes of normalised coordinates; ``xy (Hp, Wp, 2)`` padded to tile multiples."""
+    Hp, Wp, _ = xy.shape
+    t = xy.reshape(Hp // tile, tile, Wp // tile, tile, 2)
+    lo = t.min(axis=(1, 3))  # (NTY, NTX, 2)
+    hi = t.max(axis=(1, 3))
+    # conservative monotone column / row bounds (exact for no distortion)
+    col_lo = np.minimum.accumulate(lo[..., 0].min(0)[::-1])[::-1]  # suffix min over columns
+    col_hi = np.maximum.accumulate(hi[..., 0].max(0))  # prefix max
+    row_lo = np.minimum.accumulate(lo[..., 1].min(1)[::-1])[::-1]
+    row_hi = np.maximum.accumulate(hi[..., 1].max(1))
+    return col_lo, col_hi, row_lo, row_hi
+
+
+@functools.partial(jax.jit, static_argnames=("ntx", "nty"))
+def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_hi, ntx, nty):
+    V = jnp.stack([geom.v0, geom.v1, geom.v2], 1) - cam_c  # (T, 3, 3)
+    P = V @ R.T
+    z = P[..., 2]
+    front = jnp.all(z > NEAR_Z, axis=1)
+    zs = jnp.where(z > NEAR_Z, z, 1.0)
+    x, y = P[..., 0] / zs, P[..., 1] / zs
+    # widen by a few ulps so float rounding can never drop a pixel centre on the box's edge
+    x0, x1 = jnp.min(x, 1), jnp.max(x, 1)
+    y0, y1 = jnp.min(y, 1), jnp.max(y, 1)
+    mx = 1e-5 * (1.0 + jnp.maximum(jnp.abs(x0), jnp.abs(x1)))
+    my = 1e-5 * (1.0 + jnp.maximum(jnp.abs(y0), jnp.abs(y1)))
+    x0, x1, y0, y1 = x0 - mx, x1 + mx, y0 - my, y1 + my
+    c0 = jnp.searchsorted(col_hi, x0, side="left")
+    c1 = jnp.searchsorted(col_lo, x1, side="right") - 1
+    r0 = jnp.searchsorted(row_hi, y0, side="left")
+    r1 = jnp.searchsorted(row_lo, y1, side="right") - 1
+    c0 = jnp.where(front, c0, 0)
+    c1 = jnp.where(front, c1, ntx - 1)
+    r0 = jnp.where(front, r0, 0)
+    r1 = jnp.where(front, r1, nty - 1)
+    nc = jnp.maximum(c1 - c0 + 1, 0)
+    nr = jnp.maximum(r1 - r0 + 1, 0)
+    # a triangle with zero area can never be hit: do not bin it
+    area = jnp.linalg.norm(jnp.cross(geom.v1 - geom.v0, geom.v2 - geom.v0), axis=-1)
+    count = jnp.where(area > 0, nc * nr, 0)
+    return c0, r0, nc, count
+
+
+@functools.partial(jax.jit, static_argnames=("total", "ntiles", "ntx"))
+def _bin_pairs(c0, r0, nc, count, total, ntiles, ntx):
+    ends = jnp.cumsum(count)
+    starts = ends - count
+    p = jnp.arange(total, dtype=jnp.int32)
+    tri = jnp.searchsorted(ends, p, side="right").astype(jnp.int32)
+    local = p - starts[tri]
+    ncols = jnp.maximum(nc[tri], 1)
+    tile = (r0[tri] + local // ncols) * ntx + (c0[tri] + local % ncols)
+    order = jnp.argsort(tile, stable=True)
+    tri_sorted = tri[order]
+    tile_count = jnp.zeros((ntiles,), jnp.int32).at[tile].add(1)
+    tile_start = jnp.cumsum(tile_count) - tile_count
+    return tri_sorted, tile_start, tile_count
+
+
+def _camera_coeffs(geom: Geometry, cam_c):
+    from .shadow import _cone_coeffs
+
+    nab, nbc, nca, N, vol = _cone_coeffs(geom, cam_c)
+    # (T, 13): the three edge normals, twice the area vector, the oriented volume
+    return jnp.concatenate([nab, nbc, nca, N, vol[:, None]], axis=1)
+
+
+@jax.jit
+def _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, dirs_tiles):
+    """dirs_tiles (NT, TILE*TILE, 3) -> best (t, tri, eab, ebc, eca) per pixel."""
+    pad = jnp.full((CAND_BLOCK,), -1, jnp.int32)
+    tri_sorted = jnp.concatenate([tri_sorted, pad])
+    coeffs = jnp.concatenate([coeffs, jnp.zeros((1, coeffs.shape[1]), coeffs.dtype)])  # row -1
+
+    def one_tile(args):
+        start, count, D = args
+        npx = D.shape[0]
+
+        def body(k, carry):
+            best_t, best_i, best_e = carry
+            idx = jax.lax.dynamic_slice(tri_sorted, (start + k * CAND_BLOCK,), (CAND_BLOCK,))
+            idx = jnp.where(jnp.arange(CAND_BLOCK) + k * CAND_BLOCK < count, idx, -1)
+            c = coeffs[idx]  # (B, 13); row -1 is all zeros (never hit)
+            e = jnp.einsum("pk,bjk->pbj", D, c[:, :12].reshape(-1, 4, 3))  # (P, B, 4)
+            eab, ebc, eca, nd = e[..., 0], e[..., 1], e[..., 2], e[..., 3]
+            vol = c[:, 12][None, :]
+            inside = (eab >= 0) & (ebc >= 0) & (eca >= 0) & (vol > 0) & (nd > 0) & (idx[None, :] >= 0)
+            t = jnp.where(inside, vol / jnp.where(inside, nd, 1.0), jnp.inf)
+            j = jnp.argmin(t, axis=1)
+            tb = jnp.take_along_axis(t, j[:, None], 1)[:, 0]
+            ib = idx[j]
+            eb = jnp.take_along_axis(e[..., :3], j[:, None, None], 1)[:, 0]
+            better = tb < best_t  # strict: earlier (lower id) candidates win ties
+            return (jnp.where(better, tb, best_t), jnp.where(better, ib, best_i),
+                    jnp.where(better[:, None], eb, best_e))
+
+        init = (jnp.full((npx,), jnp.inf, D.dtype), jnp.full((npx,), -1, jnp.int32),
+                jnp.zeros((npx, 3), D.dtype))
+        nblocks = (count + CAND_BLOCK - 1) // CAND_BLOCK
+        return jax.lax.fori_loop(0, nblocks, body, init)
+
+    return jax.lax.map(one_tile, (tile_start, tile_count, dirs_tiles), batch_size=TILE_BATCH)
+
+
+def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
+    """Rasterise ``geom`` seen by ``camera`` into a :class:`GBuffer` (once per camera).
+
+    Exact ray casting of every pixel centre (distortion included: pixel rays come from
+    ``cv2.undistortPointsIter`` of the pixel grid), binned into 16x16 tiles.
+    """
+    H, W = camera.height, camera.width
+    Hp, Wp = -(-H // TILE) * TILE, -(-W // TILE) * TILE
+    nty, ntx = Hp // TILE, Wp // TILE
+    xy = camera.normalized_pixel_grid()
+    xy = np.pad(xy, ((0, Hp - H), (0, Wp - W), (0, 0)), mode="edge")
+    col_lo, col_hi, row_lo, row_hi = _tile_boxes(xy, TILE)
+    R = camera.R
+    d_cam = np.concatenate([xy, np.ones(xy.shape[:2] + (1,))], -1)
+    d = d_cam @ R  # world directions (scale-free, so also internal)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    cam_c = geom.to_internal(camera.center)
+    f = lambda a: jnp.asarray(np.asarray(a, np.float32))
+    c0, r0, nc, count = _triangle_tile_ranges(geom, f(cam_c), f(R), f(col_lo), f(col_hi), f(row_lo),
+                                              f(row_hi), ntx=ntx, nty=nty)
+    total = int(jnp.sum(count))
+    ntiles = ntx * nty
+    tri_sorted, tile_start, tile_count = _bin_pairs(c0, r0, nc, count, total=max(total, 1),
+                                                    ntiles=ntiles, ntx=ntx)
+    if total == 0:
+        tile_count = jnp.zeros_like(tile_count)
+    dirs_tiles = d.reshape(nty, TILE, ntx, TILE, 3).transpose(0, 2, 1, 3, 4).reshape(ntiles, TILE * TILE, 3)
+    coeffs = _camera_coeffs(geom, f(cam_c))
+    t, tri, e = _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, f(dirs_tiles))
+    untile = lambda a: a.reshape(nty, ntx, TILE, TILE, *a.shape[2:]).swapaxes(1, 2).reshape(Hp, Wp, *a.shape[2:])[:H, :W]
+    return _assemble(geom, f(cam_c), f(R), f(d[:H, :W]), untile(t), untile(tri), untile(e))
+
+
+@jax.jit
+def _assemble(geom: Geometry, cam_c, R, D, t, tri, e):
+    valid = tri >= 0
+    ti = jnp.where(valid, tri, 0)
+    esum = jnp.sum(e, -1, keepdims=True)
+    # barycentrics: weight of corner a is the edge function of the opposite edge bc
+    bary = jnp.stack([e[..., 1], e[..., 2], e[..., 0]], -1) / jnp.where(esum > 0, esum, 1.0)
+    bary = jnp.where(valid[..., None], bary, 0.0)
+    pos_i = cam_c + jnp.where(valid, t, 0.0)[..., None] * D
+    n = geom.normal[ti]
+    n = jnp.where(jnp.sum(n * D, -1, keepdims=True) > 0, -n, n)
+    n = jnp.where(valid[..., None], n, 0.0)
+    scale = jnp.float32(geom.scale)
+    depth = jnp.where(valid, t * jnp.sum(D * R[2], -1) * scale, jnp.inf)
+    pos_w = jnp.where(valid[..., None], pos_i * scale + jnp.asarray(geom.centre, jnp.float32), 0.0)
+    part = jnp.where(valid, geom.part[ti], -1)
+    return GBuffer(tri_id=tri.astype(jnp.int32), bary=bary, depth=depth, position=pos_w,
+                   position_internal=jnp.where(valid[..., None], pos_i, 0.0), normal=n, part=part)

@@ -1,0 +1,1 @@
+"""Reference renders for tests, experiments and benchmarks (optional extra; nothing in the core imports it)."""

@@ -1,0 +1,79 @@
+"""Small flat-shaded meshes with UVs for building reference scenes (quads, triangles, boxes).
+
+Every builder returns a ``trimesh.Trimesh`` made with ``process=False`` (vertices are not merged,
+so each face keeps its own UVs) whose winding gives the outward / front normal by the right-hand
+rule. UVs follow trimesh's convention (``v`` up: ``v = 0`` is the bottom row of a texture) and are
+in units of ``tile`` metres, so a texture repeats every ``tile`` metres on every face.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+
+def _mesh(vertices, faces, uv) -> trimesh.Trimesh:
+    return trimesh.Trimesh(
+        vertices=np.asarray(vertices, np.float64),
+        faces=np.asarray(faces, np.int64),
+        visual=trimesh.visual.TextureVisuals(uv=np.asarray(uv, np.float64)),
+        process=False,
+    )
+
+
+def quad(p0, p1, p2, p3, tile: float = 1.0) -> trimesh.Trimesh:
+    """Planar quad ``p0 p1 p2 p3`` (counter-clockwise seen from the front); ``u`` along p0->p1."""
+    P = np.asarray([p0, p1, p2, p3], np.float64)
+    su = np.linalg.norm(P[1] - P[0]) / tile
+    sv = np.linalg.norm(P[3] - P[0]) / tile
+    return _mesh(P, [[0, 1, 2], [0, 2, 3]], [[0, 0], [su, 0], [su, sv], [0, sv]])
+
+
+def rect(centre, u_axis, v_axis, size_u: float, size_v: float, tile: float = 1.0) -> trimesh.Trimesh:
+    """Rectangle centred at ``centre`` spanning ``size_u`` along ``u_axis`` and ``size_v`` along
+    ``v_axis``; its front normal is ``u_axis x v_axis``."""
+    c = np.asarray(centre, np.float64)
+    u = np.asarray(u_axis, np.float64)
+    v = np.asarray(v_axis, np.float64)
+    u = u / np.linalg.norm(u) * (size_u / 2)
+    v = v / np.linalg.norm(v) * (size_v / 2)
+    return quad(c - u - v, c + u - v, c + u + v, c - u + v, tile)
+
+
+def triangle(p0, p1, p2, tile: float = 1.0) -> trimesh.Trimesh:
+    """One triangle; front normal ``(p1 - p0) x (p2 - p0)``."""
+    P = np.asarray([p0, p1, p2], np.float64)
+    e = (P[1] - P[0]) / np.linalg.norm(P[1] - P[0])
+    n = np.cross(P[1] - P[0], P[2] - P[0])
+    f = np.cross(n / np.linalg.norm(n), e)
+    uv = np.stack([(P - P[0]) @ e, (P - P[0]) @ f], axis=1) / tile
+    return _mesh(P, [[0, 1, 2]], uv)
+
+
+def box(centre, size, tile: float = 1.0, bottom: bool = False) -> trimesh.Trimesh:
+    """Axis-aligned box with outward faces (24 vertices); ``bottom=False`` drops the bottom face
+    (a box standing on the ground never shows it, and it would coincide with the ground)."""
+    c = np.asarray(centre, np.float64)
+    h = np.asarray(size, np.float64) / 2
+    ex, ey, ez = np.eye(3)
+    faces = [
+        (c + h[0] * ex, ey, ez, 2 * h[1], 2 * h[2]),
+        (c - h[0] * ex, -ey, ez, 2 * h[1], 2 * h[2]),
+        (c + h[1] * ey, -ex, ez, 2 * h[0], 2 * h[2]),
+        (c - h[1] * ey, ex, ez, 2 * h[0], 2 * h[2]),
+        (c + h[2] * ez, ex, ey, 2 * h[0], 2 * h[1]),
+    ]
+    if bottom:
+        faces.append((c - h[2] * ez, -ex, ey, 2 * h[0], 2 * h[1]))
+    return concatenate([rect(*f, tile=tile) for f in faces])
+
+
+def concatenate(meshes) -> trimesh.Trimesh:
+    """Join meshes into one, keeping every vertex and UV (no merging)."""
+    V, F, UV, n = [], [], [], 0
+    for m in meshes:
+        V.append(np.asarray(m.vertices))
+        F.append(np.asarray(m.faces) + n)
+        UV.append(np.asarray(m.visual.uv))
+        n += len(m.vertices)
+    return _mesh(np.concatenate(V), np.concatenate(F), np.concatenate(UV))

@@ -1,0 +1,155 @@
+"""Per-frame relighting with the ratio map (paper section 4): ``L_r = L_o * I_r / I_o``.
+
+A :class:`Relighter` is built once from the photo ``L_o``, the G-buffer and the bake; calling
+it with a new :class:`~relightjax.lights.Lighting` is one jitted function. Everything that does
+not depend on the new lighting is held: the surface samples, the sky map, the albedo estimate
+``A = L_o / I_o`` and the baked unit term of every original light, so a light that did not move
+(same direction and disc, or same position) is not recomputed and relighting with the original
+lighting returns the photo.
+
+Unreliable pixels. Where ``I_o`` is tiny (deep shadow without ambient) the photo carries no
+information about the albedo, and a clipped or non-finite photo pixel carries a wrong one.
+Policy (documented in ``docs/method.md`` and tested):
+
+- ``reliable = sees geometry & I_o >= 1e-2 * median(I_o) (each channel) & photo finite &
+  not clipped`` (clipped: any channel >= ``clip_level``, given for 8/16-bit photos);
+- on reliable pixels ``A = L_o / I_o`` exactly (so ``relight(original) == photo``);
+- elsewhere ``A`` is the median ``L_o / I_o`` of the reliable pixels of the same mesh part (the
+  whole image's median if the part has none); for a clipped pixel ``A`` is at least the value
+  its clipped photo implies (``max(L_o / I_o, part median)``);
+- background pixels (no geometry) keep the photo;
+- the *ratio map* returned on request is the regularised ``(I_r + d) / (I_o + d)`` with
+  ``d = 1e-3 * median(I_o)``: finite everywhere, 1 where neither lighting reaches, never clamped.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from .bake import Bake, surface_from_gbuffer, to_internal_points
+from .geometry import Geometry
+from .irradiance import Surface, combine, point_term, sun_term
+from .lights import Lighting
+from .raster import GBuffer
+
+RELIABLE_REL = 1e-2
+DELTA_REL = 1e-3
+
+
+class Relighter(eqx.Module):
+    """Holds everything a frame does not change; ``relighter(lighting)`` relights the photo.
+
+    All arrays are flattened over the ``N = H * W`` pixels: ``albedo (N, 3)`` the estimate of
+    albedo/pi, ``photo (N, 3)``, ``irradiance_o (N, 3)``, ``reliable (N,)``, ``sky (N,)``,
+    ``delta (3,)``; original lights' parameters and unit terms ``(S0, N)``, ``(P0, N)``.
+    """
+
+    albedo: Float[Array, "N 3"]
+    photo: Float[Array, "N 3"]
+    irradiance_o: Float[Array, "N 3"]
+    reliable: Bool[Array, " N"]
+    surf: Surface
+    sky: Float[Array, " N"]
+    delta: Float[Array, "3"]
+    sun_direction_o: Float[Array, "S0 3"]
+    sun_diameter_o: Float[Array, " S0"]
+    sun_terms_o: Float[Array, "S0 N"]
+    point_position_o: Float[Array, "P0 3"]
+    point_terms_o: Float[Array, "P0 N"]
+    geom: Geometry
+    shape: tuple[int, int] = eqx.field(static=True)
+
+    @staticmethod
+    def build(photo: Float[Array, "H W 3"], gb: GBuffer, geom: Geometry, baked: Bake,
+              clip_level: float | None = None, photo_invalid: np.ndarray | None = None) -> "Relighter":
+        """Build from the linear photo ``(H, W, 3)``, its G-buffer and the bake of ``I_o``.
+
+        ``clip_level``: photo values at or above it (any channel) count as clipped (use ~0.99
+        for 8/16-bit sources, None for HDR). ``photo_invalid (H, W)``: pixels known bad.
+        """
+        H, W = gb.shape
+        L = np.asarray(photo, np.float32).reshape(-1, 3)
+        if L.shape[0] != H * W:
+            raise ValueError(f"photo has {L.shape[0]} pixels, the G-buffer {H}x{W}")
+        Io = np.asarray(baked.irradiance, np.float32).reshape(-1, 3)
+        valid = np.asarray(gb.valid).reshape(-1)
+        part = np.asarray(gb.part).reshape(-1)
+        med = np.median(Io[valid], axis=0) if valid.any() else np.ones(3, np.float32)
+        med = np.where(med > 0, med, max(float(np.max(Io)) if Io.size else 0.0, 1e-30)).astype(np.float32)
+        finite = np.all(np.isfinite(L), -1)
+        if photo_invalid is not None:
+            finite &= ~np.asarray(photo_invalid, bool).reshape(-1)
+        Lf = np.where(finite[:, None], L, 0.0).astype(np.float32)
+        clipped = np.zeros_like(valid) if clip_level is None else np.any(Lf >= clip_level, -1)
+        lit = np.all(Io >= RELIABLE_REL * med, -1)
+        reliable = valid & lit & finite & ~clipped
+        A = np.zeros_like(Lf)
+        A[reliable] = Lf[reliable] / Io[reliable]
+        glob = np.median(A[reliable], axis=0) if reliable.any() else np.zeros(3, np.float32)
+        fallback = np.broadcast_to(glob, A.shape).copy()
+        for p in np.unique(part[valid]):
+            sel = reliable & (part == p)
+            if sel.any():
+                fallback[part == p] = np.median(A[sel], axis=0)
+        unrel = valid & ~reliable
+        A[unrel] = fallback[unrel]
+        clip_px = valid & clipped & finite
+        A[clip_px] = np.maximum(Lf[clip_px] / np.maximum(Io[clip_px], RELIABLE_REL * med), fallback[clip_px])
+        lo = baked.lighting
+        return Relighter(
+            albedo=jnp.asarray(A), photo=jnp.asarray(Lf), irradiance_o=jnp.asarray(Io),
+            reliable=jnp.asarray(reliable), surf=surface_from_gbuffer(gb),
+            sky=jnp.asarray(baked.sky).reshape(-1), delta=jnp.asarray(DELTA_REL * med),
+            sun_direction_o=lo.sun_direction, sun_diameter_o=lo.sun_angular_diameter_deg,
+            sun_terms_o=jnp.asarray(baked.sun_terms).reshape(lo.num_suns, H * W),
+            point_position_o=lo.point_position,
+            point_terms_o=jnp.asarray(baked.point_terms).reshape(lo.num_points, H * W),
+            geom=geom, shape=(H, W))
+
+    def __call__(self, lighting: Lighting, return_aux: bool = False):
+        """Relit image ``(H, W, 3)`` float32 linear; with ``return_aux`` also a dict with
+        ``irradiance (H, W, 3)`` (``I_r``), ``ratio (H, W, 3)`` and ``reliable (H, W)``."""
+        return _relight(self, lighting, return_aux)
+
+    def irradiance(self, lighting: Lighting) -> Float[Array, "N 3"]:
+        """``I_r`` at every pixel (flattened), reusing the cached terms of unchanged lights."""
+        s = self.surf
+
+        def sun(d, a):
+            if self.sun_direction_o.shape[0] == 0:
+                return sun_term(s, d, self.geom)
+            same = jnp.all(self.sun_direction_o == d, -1) & (self.sun_diameter_o == a)
+            k = jnp.argmax(same)
+            return jax.lax.cond(jnp.any(same), lambda: self.sun_terms_o[k], lambda: sun_term(s, d, self.geom))
+
+        def point(p):
+            pi = to_internal_points(self.geom, p)
+            if self.point_position_o.shape[0] == 0:
+                return point_term(s, pi, self.geom)
+            same = jnp.all(self.point_position_o == p, -1)
+            k = jnp.argmax(same)
+            return jax.lax.cond(jnp.any(same), lambda: self.point_terms_o[k], lambda: point_term(s, pi, self.geom))
+
+        N = s.position.shape[0]
+        st = (jax.vmap(sun)(lighting.sun_direction, lighting.sun_angular_diameter_deg)
+              if lighting.num_suns else jnp.zeros((0, N), jnp.float32))
+        pt = jax.vmap(point)(lighting.point_position) if lighting.num_points else jnp.zeros((0, N), jnp.float32)
+        return combine(lighting.ambient, self.sky, lighting.sun_irradiance, st, lighting.point_intensity, pt)
+
+
+@eqx.filter_jit
+def _relight(r: Relighter, lighting: Lighting, return_aux: bool):
+    H, W = r.shape
+    Ir = r.irradiance(lighting)
+    relit = jnp.where(r.surf.valid[:, None], r.albedo * Ir, r.photo)
+    if not return_aux:
+        return relit.reshape(H, W, 3)
+    ratio = (Ir + r.delta) / (r.irradiance_o + r.delta)
+    ratio = jnp.where(r.surf.valid[:, None], ratio, 1.0)
+    aux = {"irradiance": Ir.reshape(H, W, 3), "ratio": ratio.reshape(H, W, 3),
+           "reliable": r.reliable.reshape(H, W)}
+    return relit.reshape(H, W, 3), aux

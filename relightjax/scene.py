@@ -1,0 +1,439 @@
+"""Scene bundles and lighting files (SCENE_FORMAT.md), validated strictly.
+
+:func:`load_scene` reads a ``scene.yaml`` (or a bundle folder holding one) into a :class:`Scene`;
+:func:`load_lighting` / :func:`save_lighting` read and write a lighting file (the ``lighting``
+block alone). Every problem with a file is a :class:`SceneError` naming the file, the full dotted
+key (``camera.world_to_camera``, ``lighting.lights[1].irradiance``) and what was expected.
+Unknown keys are errors (with a "did you mean" hint), nothing is repaired silently (a rotation
+that is not orthonormal is an error, not re-orthonormalised), and booleans are not numbers.
+
+YAML notes: files are read with a ``yaml.SafeLoader`` subclass that (a) rejects duplicate keys,
+which plain ``safe_load`` resolves silently by keeping the last one, and (b) reads ``1e-3`` as a
+number as YAML 1.2 does (PyYAML's YAML 1.1 rules make it the string ``'1e-3'``). An optional key
+whose value is ``null`` is treated as absent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import re
+
+import numpy as np
+import yaml
+
+from .camera import Camera
+from .errors import SceneError
+from .io import atomic_path, read_image, read_mask
+from .lights import Lighting
+from .mesh import Mesh, load_mesh
+
+__all__ = ["Calibration", "Scene", "load_scene", "load_lighting", "parse_lighting", "save_lighting",
+           "lighting_to_yaml_dict"]
+
+_TOP_KEYS = ("mesh", "image", "image_colorspace", "camera", "lighting", "calibration")
+_CAMERA_KEYS = ("width", "height", "K", "world_to_camera", "dist")
+_LIGHTING_KEYS = ("ambient", "lights")
+_LIGHT_KEYS = {"sun": ("type", "direction", "irradiance", "angular_diameter_deg"),
+               "point": ("type", "position", "intensity")}
+_CALIBRATION_KEYS = ("parts", "mask", "albedo")
+_DIST_SIZES = (0, 4, 5, 8, 12)  # what Camera supports (no tilt terms)
+_ROT_TOL = 1e-4
+
+
+@dataclasses.dataclass(eq=False)
+class Calibration:
+    """The calibration object: mesh ``parts`` (names), ``mask (H, W) bool`` or None, ``albedo (3,)
+    float64`` in [0, 1] or None."""
+
+    parts: tuple = ()
+    mask: np.ndarray | None = None
+    albedo: np.ndarray | None = None
+
+
+@dataclasses.dataclass(eq=False)
+class Scene:
+    """A loaded scene bundle.
+
+    ``photo (H, W, 3) float32`` linear RGB (non-finite pixels set to 0), ``photo_invalid (H, W)
+    bool`` (pixels that were NaN/Inf in the file), ``lighting`` the original lighting or None,
+    ``calibration`` or None. ``path`` is the scene YAML file.
+    """
+
+    path: str
+    mesh: Mesh
+    camera: Camera
+    photo: np.ndarray
+    photo_invalid: np.ndarray
+    lighting: Lighting | None = None
+    calibration: Calibration | None = None
+    mesh_path: str | None = None
+    image_path: str | None = None
+
+
+# ----------------------------------------------------------------------------- YAML reading
+class _StrictLoader(yaml.SafeLoader):
+    """SafeLoader that rejects duplicate mapping keys (a silent-typo trap)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode) and not any(
+                k.tag == "tag:yaml.org,2002:merge" for k, _ in node.value):
+            seen = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=deep)
+                try:
+                    dup = key in seen
+                    seen.add(key)
+                except TypeError:  # unhashable key: the base class reports it
+                    continue
+                if dup:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r}", key_node.start_mark)
+        return super().construct_mapping(node, deep=deep)
+
+
+# YAML 1.2 floats: "1e-3", "2E5" (no dot) are numbers, not strings.
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
+def _load_yaml(path: str):
+    try:
+        with open(path, "rb") as fh:
+            data = yaml.load(fh, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+    except FileNotFoundError:
+        raise SceneError("file not found", path=path) from None
+    except IsADirectoryError:
+        raise SceneError("expected a YAML file, got a folder", path=path) from None
+    except OSError as exc:
+        raise SceneError(f"cannot read the file ({exc.strerror or exc})", path=path) from None
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        what = exc.problem or exc.context or "invalid YAML"
+        raise SceneError(f"YAML syntax error{where}: {what}", path=path) from None
+    except (yaml.YAMLError, ValueError, TypeError, RecursionError) as exc:
+        raise SceneError(f"cannot parse the YAML ({type(exc).__name__}: {exc})", path=path) from None
+    if data is None:
+        raise SceneError("the file is empty (expected a YAML mapping)", path=path)
+    if not isinstance(data, dict):
+        raise SceneError(f"expected a YAML mapping (key: value lines) at the top level, got "
+                         f"{_desc(data)}", path=path)
+    return data
+
+
+# ----------------------------------------------------------------------------- validation helpers
+def _short(text: str, n: int = 60) -> str:
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def _desc(v) -> str:
+    """Say what a YAML value is, for 'expected X, got Y' messages."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return f"the boolean {str(v).lower()}"
+    if isinstance(v, str):
+        return f"the string {_short(repr(v))}"
+    if isinstance(v, (int, float)):
+        try:
+            return _short(repr(v))
+        except ValueError:  # int too large to print (Python's int->str limit)
+            return "a huge integer"
+    if isinstance(v, (list, tuple)):
+        return f"a list of {len(v)} item{'s' if len(v) != 1 else ''}"
+    if isinstance(v, dict):
+        return "a mapping"
+    return f"a value of type {type(v).__name__}"
+
+
+def _join(prefix: str, key) -> str:
+    return f"{prefix}.{key}" if prefix else str(key)
+
+
+class _Ctx:
+    """The file being validated; ``fail`` raises the one-sentence SceneError."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def fail(self, key: str, message: str):
+        raise SceneError(message, path=self.path, key=key or None)
+
+    def mapping(self, value, key: str) -> dict:
+        if not isinstance(value, dict):
+            self.fail(key, f"expected a mapping (key: value pairs), got {_desc(value)}")
+        return value
+
+    def keys(self, d: dict, allowed, required, prefix: str) -> None:
+        for k in d:
+            if not isinstance(k, str) or k not in allowed:
+                close = difflib.get_close_matches(k, allowed, n=1) if isinstance(k, str) else []
+                hint = (f" (did you mean '{close[0]}'?)" if close
+                        else f" (allowed: {', '.join(allowed)})")
+                self.fail(_join(prefix, k), f"unknown key {_short(repr(k))}{hint}")
+        for k in required:
+            if k not in d:
+                self.fail(_join(prefix, k), "missing required key")
+            if d[k] is None:
+                self.fail(_join(prefix, k), "required key is null (expected a value)")
+
+    def number(self, v, key: str, what: str = "a finite number") -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(key, f"expected {what}, got {_desc(v)}")
+        try:
+            x = float(v)
+        except OverflowError:
+            x = float("inf")
+        if not np.isfinite(x):
+            self.fail(key, f"expected {what}, got {_desc(v)}")
+        return x
+
+    def integer(self, v, key: str) -> int:
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            self.fail(key, f"expected a positive integer (pixels), got {_desc(v)}")
+        return int(v)
+
+    def vector(self, v, n: int, key: str, what: str, nonneg: bool = False) -> np.ndarray:
+        expected = f"a list of {n} finite {'non-negative ' if nonneg else ''}numbers {what}"
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            self.fail(key, f"expected {expected}, got {_desc(v)}")
+        out = np.empty(n)
+        for i, x in enumerate(v):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                self.fail(key, f"expected {expected}, but item {i} is {_desc(x)}")
+            out[i] = self.number(x, key, expected)
+            if nonneg and out[i] < 0:
+                self.fail(key, f"expected {expected}, but item {i} is {_desc(x)}")
+        return out
+
+    def matrix(self, v, rows: int, cols: int, key: str) -> np.ndarray:
+        expected = f"a {rows}x{cols} matrix ({rows} lists of {cols} finite numbers)"
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        if not isinstance(v, (list, tuple)) or len(v) != rows:
+            self.fail(key, f"expected {expected}, got {_desc(v)}")
+        out = np.empty((rows, cols))
+        for r, row in enumerate(v):
+            if not isinstance(row, (list, tuple)) or len(row) != cols:
+                self.fail(key, f"expected {expected}, but row {r} is {_desc(row)}")
+            for c, x in enumerate(row):
+                if isinstance(x, bool) or not isinstance(x, (int, float)):
+                    self.fail(key, f"expected {expected}, but row {r}, column {c} is {_desc(x)}")
+                out[r, c] = self.number(x, key, f"{expected} (row {r}, column {c})")
+        return out
+
+    def string(self, v, key: str, what: str) -> str:
+        if not isinstance(v, str) or not v.strip():
+            self.fail(key, f"expected {what}, got {_desc(v)}")
+        return v
+
+    def choice(self, v, key: str, options) -> str:
+        if not isinstance(v, str) or v not in options:
+            opts = " or ".join(f"'{o}'" for o in options)
+            self.fail(key, f"expected {opts}, got {_desc(v)}")
+        return v
+
+
+# ----------------------------------------------------------------------------- lighting
+def parse_lighting(data, path, key_prefix: str = "lighting") -> Lighting:
+    """Validate a lighting block (``{ambient: [r,g,b], lights: [...]}``) and build a :class:`Lighting`.
+
+    ``path`` is the file the block came from (for messages); ``key_prefix`` the dotted key of the
+    block (``'lighting'`` in a scene file, ``''`` in a lighting file). Both keys are optional:
+    ``ambient`` defaults to black, ``lights`` to none.
+    """
+    ctx = _Ctx(os.fspath(path))
+    d = ctx.mapping(data, key_prefix)
+    ctx.keys(d, _LIGHTING_KEYS, (), key_prefix)
+    ambient = np.zeros(3)
+    if d.get("ambient") is not None:
+        ambient = ctx.vector(d["ambient"], 3, _join(key_prefix, "ambient"), "[r, g, b]", nonneg=True)
+    lights = d.get("lights")
+    lights = [] if lights is None else lights
+    lkey = _join(key_prefix, "lights")
+    if not isinstance(lights, (list, tuple)):
+        ctx.fail(lkey, f"expected a list of lights, got {_desc(lights)}")
+    suns, points = [], []
+    for i, item in enumerate(lights):
+        k = f"{lkey}[{i}]"
+        item = ctx.mapping(item, k)
+        if item.get("type") is None:
+            ctx.fail(_join(k, "type"), "missing required key (expected 'sun' or 'point')")
+        kind = ctx.choice(item["type"], _join(k, "type"), tuple(_LIGHT_KEYS))
+        required = ("direction", "irradiance") if kind == "sun" else ("position", "intensity")
+        ctx.keys(item, _LIGHT_KEYS[kind], required, k)
+        if kind == "sun":
+            direction = ctx.vector(item["direction"], 3, _join(k, "direction"), "[x, y, z]")
+            scale = np.max(np.abs(direction))
+            if scale == 0:
+                ctx.fail(_join(k, "direction"), "expected a non-zero direction vector, got [0, 0, 0]")
+            direction = direction / scale  # pre-scale so tiny vectors normalise without underflow
+            direction /= np.linalg.norm(direction)
+            irradiance = ctx.vector(item["irradiance"], 3, _join(k, "irradiance"), "[r, g, b]", nonneg=True)
+            ang = 0.0
+            if item.get("angular_diameter_deg") is not None:
+                akey = _join(k, "angular_diameter_deg")
+                ang = ctx.number(item["angular_diameter_deg"], akey, "a number of degrees in [0, 20)")
+                if not 0.0 <= ang < 20.0:
+                    ctx.fail(akey, f"expected a number of degrees in [0, 20), got {_desc(item['angular_diameter_deg'])}")
+            suns.append((direction, irradiance, ang))
+        else:
+            position = ctx.vector(item["position"], 3, _join(k, "position"), "[x, y, z]")
+            intensity = ctx.vector(item["intensity"], 3, _join(k, "intensity"), "[r, g, b]", nonneg=True)
+            points.append((position, intensity))
+    return Lighting.create(ambient=ambient, suns=suns, points=points)
+
+
+def _f32(x) -> float:
+    # the shortest decimal that round-trips the float32 value: 0.3, not 0.30000001192092896
+    return float(str(np.float32(x)))
+
+
+def lighting_to_yaml_dict(lighting: Lighting) -> dict:
+    """The lighting-file mapping (plain Python lists/floats, suns then points) of ``lighting``."""
+    d = lighting.to_dict()
+    out = {"ambient": [_f32(x) for x in d["ambient"]], "lights": []}
+    for item in d["lights"]:
+        out["lights"].append({k: (v if isinstance(v, str) else
+                                  [_f32(x) for x in v] if isinstance(v, list) else _f32(v))
+                              for k, v in item.items()})
+    return out
+
+
+def load_lighting(path) -> Lighting:
+    """Read a lighting file (the ``lighting`` block alone, at the top level)."""
+    path = os.fspath(path)
+    return parse_lighting(_load_yaml(path), path, key_prefix="")
+
+
+def save_lighting(lighting: Lighting, path) -> None:
+    """Write ``lighting`` as a lighting file, atomically; raises SceneError (writing nothing) if
+    the lighting could not be read back (e.g. NaN or negative irradiance)."""
+    path = os.fspath(path)
+    d = lighting_to_yaml_dict(lighting)
+    parse_lighting(d, path, key_prefix="")  # never write a file that load_lighting rejects
+    text = yaml.safe_dump(d, sort_keys=False, default_flow_style=None)
+    with atomic_path(path) as tmp:
+        with open(tmp, "x", encoding="utf-8") as fh:
+            fh.write(text)
+
+
+# ----------------------------------------------------------------------------- scene
+def _parse_camera(ctx: _Ctx, value) -> Camera:
+    d = ctx.mapping(value, "camera")
+    ctx.keys(d, _CAMERA_KEYS, ("width", "height", "K", "world_to_camera"), "camera")
+    width = ctx.integer(d["width"], "camera.width")
+    height = ctx.integer(d["height"], "camera.height")
+    K = ctx.matrix(d["K"], 3, 3, "camera.K")
+    # Camera.project reads only fx, skew, cx, fy, cy: anything else would be silently ignored
+    if K[1, 0] != 0 or not np.array_equal(K[2], [0.0, 0.0, 1.0]):
+        ctx.fail("camera.K", "expected an OpenCV intrinsics matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        ctx.fail("camera.K", f"expected positive focal lengths fx, fy, got {K[0, 0]:g}, {K[1, 1]:g}")
+    M = ctx.matrix(d["world_to_camera"], 4, 4, "camera.world_to_camera")
+    if not np.allclose(M[3], [0, 0, 0, 1], rtol=0, atol=1e-12):
+        ctx.fail("camera.world_to_camera", f"expected the last row [0, 0, 0, 1], got {M[3].tolist()}")
+    R = M[:3, :3]
+    err = float(np.max(np.abs(R @ R.T - np.eye(3))))
+    if err > _ROT_TOL:
+        ctx.fail("camera.world_to_camera", f"expected an orthonormal rotation in the upper-left 3x3 "
+                 f"(|R R^T - I| = {err:.2g} > {_ROT_TOL:g}); it is not orthonormalised for you")
+    if np.linalg.det(R) < 0:
+        ctx.fail("camera.world_to_camera", "expected a rotation, got a reflection (det R = -1)")
+    dist = np.zeros(0)
+    if d.get("dist") is not None:
+        v = d["dist"]
+        n = len(v) if isinstance(v, (list, tuple)) else -1
+        if n not in _DIST_SIZES:
+            ctx.fail("camera.dist", f"expected a list of 4, 5, 8 or 12 OpenCV distortion "
+                     f"coefficients [k1, k2, p1, p2, k3, ...], got {_desc(v)}")
+        dist = ctx.vector(v, n, "camera.dist", "(OpenCV distortion coefficients)") if n else dist
+    try:
+        return Camera.from_world_to_camera(K, M, width, height, dist)
+    except SceneError as exc:
+        ctx.fail(exc.key or "camera", exc.detail)
+
+
+def _wrap(ctx: _Ctx, key: str, fn, *args, **kwargs):
+    """Run a file loader; re-raise its SceneError under the scene file and key (naming both)."""
+    try:
+        return fn(*args, **kwargs)
+    except SceneError as exc:
+        ctx.fail(key, str(exc).rstrip("."))
+
+
+def load_scene(path) -> Scene:
+    """Load and validate a scene bundle: ``path`` is a ``scene.yaml`` or a folder holding one.
+
+    The YAML structure is validated completely before any mesh or image is read.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        path = os.path.join(path, "scene.yaml")
+    ctx = _Ctx(path)
+    d = _load_yaml(path)
+    ctx.keys(d, _TOP_KEYS, ("mesh", "image", "camera"), "")
+    base = os.path.dirname(os.path.abspath(path))  # paths are relative to the YAML file
+    mesh_path = os.path.join(base, ctx.string(d["mesh"], "mesh", "a mesh file path"))
+    image_path = os.path.join(base, ctx.string(d["image"], "image", "an image file path"))
+    colorspace = None
+    if d.get("image_colorspace") is not None:
+        colorspace = ctx.choice(d["image_colorspace"], "image_colorspace", ("linear", "srgb"))
+    camera = _parse_camera(ctx, d["camera"])
+    lighting = None if d.get("lighting") is None else parse_lighting(d["lighting"], path, "lighting")
+
+    calib = None
+    if d.get("calibration") is not None:
+        c = ctx.mapping(d["calibration"], "calibration")
+        ctx.keys(c, _CALIBRATION_KEYS, (), "calibration")
+        parts = c.get("parts")
+        parts = [] if parts is None else parts
+        if not isinstance(parts, (list, tuple)):
+            ctx.fail("calibration.parts", f"expected a list of mesh part names, got {_desc(parts)}")
+        parts = tuple(ctx.string(p, f"calibration.parts[{i}]", "a mesh part name")
+                      for i, p in enumerate(parts))
+        mask_path = None
+        if c.get("mask") is not None:
+            mask_path = os.path.join(base, ctx.string(c["mask"], "calibration.mask", "a mask image path"))
+        if not parts and mask_path is None:
+            ctx.fail("calibration", "expected 'parts' (mesh part names) and/or 'mask' (an image)")
+        albedo = None
+        if c.get("albedo") is not None:
+            albedo = ctx.vector(c["albedo"], 3, "calibration.albedo", "[r, g, b] in [0, 1]", nonneg=True)
+            if np.any(albedo > 1):
+                ctx.fail("calibration.albedo", f"expected a reflectance [r, g, b] in [0, 1], got {albedo.tolist()}")
+        calib = (parts, mask_path, albedo)
+
+    mesh = _wrap(ctx, "mesh", load_mesh, mesh_path)
+    photo, invalid = _wrap(ctx, "image", read_image, image_path, colorspace, return_invalid=True)
+    h, w = photo.shape[:2]
+    if (w, h) != (camera.width, camera.height):
+        ctx.fail("image", f"the image {image_path} is {w}x{h} (width x height) but camera.width x "
+                 f"camera.height is {camera.width}x{camera.height}")
+
+    calibration = None
+    if calib is not None:
+        parts, mask_path, albedo = calib
+        for i, name in enumerate(parts):
+            if name not in mesh.part_names:
+                close = difflib.get_close_matches(name, mesh.part_names, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                ctx.fail(f"calibration.parts[{i}]", f"the mesh {mesh_path} has no part {name!r}{hint}; "
+                         f"available parts: {', '.join(mesh.part_names)}")
+        mask = None
+        if mask_path is not None:
+            mask = _wrap(ctx, "calibration.mask", read_mask, mask_path)
+            mh, mw = mask.shape
+            if (mw, mh) != (camera.width, camera.height):
+                ctx.fail("calibration.mask", f"the mask {mask_path} is {mw}x{mh} (width x height) but "
+                         f"the camera is {camera.width}x{camera.height}")
+        calibration = Calibration(parts=parts, mask=mask, albedo=albedo)
+
+    return Scene(path=path, mesh=mesh, camera=camera, photo=photo, photo_invalid=invalid,
+                 lighting=lighting, calibration=calibration, mesh_path=mesh_path, image_path=image_path)

@@ -1,0 +1,236 @@
+"""Shadow rays: any-hit visibility against the triangle mesh (pure JAX, jitted).
+
+Watertightness. Every inside test here is a sign test of edge functions that are *exactly*
+antisymmetric in the edge's two vertices: a shared edge ``(a, b)`` of two triangles evaluates
+to ``+e`` in one and ``-e`` in the other, bit for bit, because the edge function is a 2D cross
+product (directional rays, in light space) or a scalar triple product (rays from a common point,
+or per-ray origins) formed from the *same* vertex coordinates, and IEEE arithmetic negates
+``x*y - z*w`` exactly when the operands swap. With inclusive comparisons (``>= 0``) a ray through
+a shared edge or vertex hits at least one of the triangles: no leaks (trimesh #1766).
+
+Speed. On the CPU the fastest layout for the paper's crude models is structure of arrays over
+the points with the loop over triangles unrolled inside ``jit`` so XLA fuses everything into
+one pass over the points (NOTES.md: ~20x faster than ``lax.scan`` over triangles). Beyond
+``UNROLL_MAX`` triangles we scan over blocks of ``BLOCK`` triangles, each block unrolled. This
+is exact for any mesh and linear in triangles; acceleration for large meshes is ``issue 5``.
+
+Three entry points, one per ray family (each a restatement of the same test):
+- :func:`occluded_directional`: all rays share one direction (a sun sample);
+- :func:`occluded_toward_point`: segments from each point to one position (a point light);
+- :func:`any_hit`: general rays ``(origin, direction, tmax)`` (sky visibility, tests).
+Each takes one example; batch lights with ``jax.vmap``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from .geometry import Geometry
+
+UNROLL_MAX = 96
+BLOCK = 32
+# Offset of shadow-ray origins along the geometric normal, in units of the scene's bounding
+# radius (the internal frame), plus a few ulps of the coordinate magnitude.
+OFFSET_REL = 2e-5
+OFFSET_ULPS = 64.0
+
+
+def offset_points(points: Float[Array, "N 3"], normals: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
+    """Move ray origins off their surface along the (light-side) geometric normal.
+
+    The offset scales with the scene (internal coordinates have bounding radius 1) and with the
+    float32 spacing at the point's magnitude, never a fixed world-space epsilon.
+    """
+    mag = jnp.max(jnp.abs(points), axis=-1, keepdims=True)
+    eps = OFFSET_REL + OFFSET_ULPS * jnp.finfo(points.dtype).eps * mag
+    return points + eps * normals
+
+
+def _reduce_over_triangles(
+    coeffs: tuple[Array, ...],
+    hit_fn: Callable[[tuple[Array, ...], Array], Array],
+    n: int,
+    never: tuple[float, ...],
+) -> Bool[Array, " N"]:
+    """OR of ``hit_fn(triangle_coeffs, i)`` over triangles; ``coeffs`` are (T,) arrays.
+
+    ``never`` gives coefficient values of a padding triangle that can never be hit.
+    """
+    T = coeffs[0].shape[0]
+    occ = jnp.zeros((n,), bool)
+    if T == 0:
+        return occ
+    if T <= UNROLL_MAX:
+        for i in range(T):
+            occ = occ | hit_fn(tuple(c[i] for c in coeffs), jnp.int32(i))
+        return occ
+    nb = -(-T // BLOCK)
+    pad = nb * BLOCK - T
+    blocks = tuple(
+        jnp.concatenate([c, jnp.full((pad,), v, c.dtype)]).reshape(nb, BLOCK) for c, v in zip(coeffs, never)
+    )
+    base = jnp.arange(nb, dtype=jnp.int32) * BLOCK
+
+    def body(occ, blk):
+        cs, b0 = blk
+        for j in range(BLOCK):
+            occ = occ | hit_fn(tuple(c[j] for c in cs), b0 + j)
+        return occ, None
+
+    occ, _ = jax.lax.scan(body, occ, (blocks, base))
+    return occ
+
+
+def orthonormal_basis(d: Float[Array, "3"]) -> tuple[Array, Array]:
+    """Two unit vectors orthogonal to unit ``d`` (Duff et al. 2017, branch-free, no singularity)."""
+    sign = jnp.where(d[2] >= 0, 1.0, -1.0).astype(d.dtype)
+    a = -1.0 / (sign + d[2])
+    b = d[0] * d[1] * a
+    e1 = jnp.stack([1.0 + sign * d[0] * d[0] * a, sign * b, -sign * d[0]])
+    e2 = jnp.stack([b, sign + d[1] * d[1] * a, -d[1]])
+    return e1, e2
+
+
+def occluded_directional(
+    points: Float[Array, "N 3"],
+    direction: Float[Array, "3"],
+    geom: Geometry,
+    ignore_tri: Int[Array, " N"] | None = None,
+) -> Bool[Array, " N"]:
+    """True where the ray from ``points`` toward ``direction`` (unit, internal frame) hits a triangle.
+
+    Works in light space: each triangle and point is projected orthographically onto the plane
+    normal to ``direction``; a 2D inside test with exactly antisymmetric edge functions and a
+    plane-depth comparison (occluder nearer the light than the point). ``points`` should already
+    be offset (:func:`offset_points`); ``ignore_tri`` (the point's own triangle) is skipped.
+    """
+    d = direction
+    e1, e2 = orthonormal_basis(d)
+    # One elementwise op over all corners (not a matmul, not one op per corner) so a vertex
+    # shared by two triangles projects to bit-identical coordinates, and one op over all edges
+    # so a shared edge's coefficients are exact negations of each other.
+    V = jnp.stack([geom.v0, geom.v1, geom.v2])  # (3, T, 3): corner, triangle, xyz
+    dot = lambda P, u: P[..., 0] * u[0] + P[..., 1] * u[1] + P[..., 2] * u[2]
+    X, Y, H = dot(V, e1), dot(V, e2), dot(V, d)  # (3, T)
+    Xn, Yn = jnp.roll(X, -1, 0), jnp.roll(Y, -1, 0)  # next corner: edges ab, bc, ca
+    C, A, B = X * Yn - Y * Xn, Y - Yn, Xn - X  # E(q) = C + A qx + B qy, antisymmetric
+    (Cab, Cbc, Cca), (Aab, Abc, Aca), (Bab, Bbc, Bca) = C, A, B
+    ha, hb, hc = H
+    x = X
+    area2 = Cab + Cbc + Cca
+    ok = jnp.abs(area2) > 0
+    s = jnp.where(area2 >= 0, 1.0, -1.0).astype(x.dtype)
+    Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca = (s * v for v in (Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca))
+    Cab = jnp.where(ok, Cab, -1.0)
+    inv = jnp.where(ok, 1.0 / jnp.where(ok, jnp.abs(area2), 1.0), 0.0)
+    # depth of the triangle's plane at q, as a linear form: barycentric interpolation of h
+    Hc = (Cbc * ha + Cca * hb + Cab * hc) * inv
+    Hx = (Abc * ha + Aca * hb + Aab * hc) * inv
+    Hy = (Bbc * ha + Bca * hb + Bab * hc) * inv
+
+    qx, qy, qh = dot(points, e1), dot(points, e2), dot(points, d)
+    ign = ignore_tri
+
+    def hit(c, i):
+        cab, aab, bab, cbc, abc, bbc, cca, aca, bca, hc_, hx_, hy_ = c
+        eab = cab + aab * qx + bab * qy
+        ebc = cbc + abc * qx + bbc * qy
+        eca = cca + aca * qx + bca * qy
+        inside = (eab >= 0) & (ebc >= 0) & (eca >= 0)
+        r = inside & (hc_ + hx_ * qx + hy_ * qy > qh)
+        return r if ign is None else r & (ign != i)
+
+    coeffs = (Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca, Hc, Hx, Hy)
+    never = (-1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    return _reduce_over_triangles(coeffs, hit, points.shape[0], never)
+
+
+def _cone_coeffs(geom: Geometry, apex: Float[Array, "3"]):
+    """Per-triangle edge normals seen from ``apex``, oriented so inside means all >= 0.
+
+    Returns ``(nab, nbc, nca, N, vol)``: (T, 3) edge normals, (T, 3) their sum (twice the area
+    vector) and (T,) the oriented triple product ``a'.(b' x c')`` (0 for a plane through apex).
+    """
+    P = jnp.stack([geom.v0, geom.v1, geom.v2]) - apex  # (3, T, 3), one op for every corner
+    nab, nbc, nca = jnp.cross(P, jnp.roll(P, -1, 0))  # one op for every edge (watertight)
+    c = P[2]
+    vol = jnp.sum(nab * c, -1)
+    s = jnp.where(vol >= 0, 1.0, -1.0).astype(P.dtype)[:, None]
+    nab, nbc, nca = s * nab, s * nbc, s * nca
+    return nab, nbc, nca, nab + nbc + nca, jnp.abs(vol)
+
+
+def occluded_toward_point(
+    points: Float[Array, "N 3"],
+    light: Float[Array, "3"],
+    geom: Geometry,
+    ignore_tri: Int[Array, " N"] | None = None,
+) -> Bool[Array, " N"]:
+    """True where the open segment from ``light`` to each point crosses a triangle.
+
+    The edge normals of every triangle as seen from the light are computed once; a point ``p``
+    is shadowed by a triangle if ``D = p - light`` lies in its cone (three dot products >= 0)
+    and beyond it (``N.D > vol``, i.e. the hit parameter along D is below 1).
+    """
+    nab, nbc, nca, N, vol = _cone_coeffs(geom, light)
+    D = points - light
+    Dx, Dy, Dz = D[:, 0], D[:, 1], D[:, 2]
+    ign = ignore_tri
+
+    def hit(c, i):
+        ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, nx_, ny_, nz_, v_ = c
+        e1 = ax_ * Dx + ay_ * Dy + az_ * Dz
+        e2 = bx_ * Dx + by_ * Dy + bz_ * Dz
+        e3 = cx_ * Dx + cy_ * Dy + cz_ * Dz
+        r = (e1 >= 0) & (e2 >= 0) & (e3 >= 0) & (nx_ * Dx + ny_ * Dy + nz_ * Dz > v_) & (v_ > 0)
+        return r if ign is None else r & (ign != i)
+
+    coeffs = (*nab.T, *nbc.T, *nca.T, *N.T, vol)
+    never = (0,) * 12 + (0.0,)
+    return _reduce_over_triangles(coeffs, hit, points.shape[0], never)
+
+
+def any_hit(
+    origins: Float[Array, "N 3"],
+    directions: Float[Array, "N 3"],
+    tmax: Float[Array, " N"],
+    geom: Geometry,
+    ignore_tri: Int[Array, " N"] | None = None,
+) -> Bool[Array, " N"]:
+    """True where ray ``origin + t * direction``, ``0 < t < tmax``, hits any triangle.
+
+    General rays (one origin and direction per ray, internal frame, ``tmax`` may be ``inf``).
+    Edge functions are scalar triple products ``d . (a' x b')`` with ``a' = a - origin``, exactly
+    antisymmetric per shared edge.
+    """
+    ox, oy, oz = origins[:, 0], origins[:, 1], origins[:, 2]
+    dx, dy, dz = directions[:, 0], directions[:, 1], directions[:, 2]
+    Nt = jnp.cross(geom.v1 - geom.v0, geom.v2 - geom.v0)
+    ign = ignore_tri
+
+    def hit(c, i):
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, n0, n1, n2 = c
+        ax_, ay_, az_ = a0 - ox, a1 - oy, a2 - oz
+        bx_, by_, bz_ = b0 - ox, b1 - oy, b2 - oz
+        cx_, cy_, cz_ = c0 - ox, c1 - oy, c2 - oz
+
+        def trip(px, py, pz, qx, qy, qz):  # d . (p x q)
+            return dx * (py * qz - pz * qy) + dy * (pz * qx - px * qz) + dz * (px * qy - py * qx)
+
+        eab = trip(ax_, ay_, az_, bx_, by_, bz_)
+        ebc = trip(bx_, by_, bz_, cx_, cy_, cz_)
+        eca = trip(cx_, cy_, cz_, ax_, ay_, az_)
+        den = n0 * dx + n1 * dy + n2 * dz
+        sg = jnp.where(den >= 0, 1.0, -1.0).astype(dx.dtype)
+        inside = (sg * eab >= 0) & (sg * ebc >= 0) & (sg * eca >= 0) & (den != 0)
+        num = sg * (n0 * ax_ + n1 * ay_ + n2 * az_)  # t * |den|
+        r = inside & (num > 0) & (num < tmax * jnp.abs(den))
+        return r if ign is None else r & (ign != i)
+
+    coeffs = (*geom.v0.T, *geom.v1.T, *geom.v2.T, *Nt.T)
+    never = (0,) * 12
+    return _reduce_over_triangles(coeffs, hit, origins.shape[0], never)
