@@ -59,15 +59,15 @@ def card_parts(x: float, y: float, size: float = 0.3, lift: float = 0.003):
 def demo_scene(width: int, height: int) -> rm.SceneDescription:
     from skimage import data
 
-    ground_tex = texture(data.gravel(), [0.42, 0.38, 0.31], contrast=0.45)
-    brick_tex = texture(data.brick(), [0.50, 0.26, 0.18], contrast=0.6)
+    ground_tex = texture(data.gravel(), [0.42, 0.38, 0.31], contrast=0.35)
+    brick_tex = texture(np.rot90(data.brick()), [0.50, 0.26, 0.18], contrast=0.6)
     parts = [
-        rm.Part("ground", shapes.rect([0, 0, 0], [1, 0, 0], [0, 1, 0], 20.0, 20.0, tile=1.5), ground_tex),
-        rm.Part("wall", shapes.rect([0, 2.0, 1.25], [-1, 0, 0], [0, 0, 1], 10.0, 2.5, tile=1.2), brick_tex),
+        rm.Part("ground", shapes.rect([0, 0, 0], [1, 0, 0], [0, 1, 0], 20.0, 20.0, tile=3.0), ground_tex),
+        rm.Part("wall", shapes.rect([0, 2.0, 1.25], [-1, 0, 0], [0, 0, 1], 10.0, 2.5, tile=2.4), brick_tex),
         rm.Part("speaker", shapes.box([-0.8, 0.3, 0.45], [0.45, 0.4, 0.9]), (0.3, 0.3, 0.3)),
         rm.Part("card", card_parts(0.75, -0.75), (CARD_ALBEDO,) * 3),
     ]
-    camera = rm.LookAtCamera(origin=(0.3, -5.0, 3.4), target=(0.0, 0.4, 0.45), up=(0, 0, 1),
+    camera = rm.LookAtCamera(origin=(0.25, -3.9, 2.75), target=(0.0, 0.3, 0.4), up=(0, 0, 1),
                              fov_deg=58.0, width=width, height=height, principal_offset=(0.02, -0.03))
     sun = lambda d, e: {"type": "sun", "direction": d, "irradiance": e, "angular_diameter_deg": 0.53}
     original = {"ambient": [0.6, 0.7, 0.9], "lights": [sun([-0.55, -0.35, 0.76], [3.0, 2.9, 2.7])]}
@@ -98,7 +98,7 @@ def main(argv=None) -> None:
     if cam_check["median_px"] >= 0.5:
         raise SystemExit(f"camera conversion is off: median reprojection error {cam_check['median_px']:.3f} px")
     info = rm.write_bundle(desc, args.out, spp=args.spp, max_depth=args.max_depth, seed=args.seed,
-                           white_renders=False, gt_half=True, variant=args.variant,
+                           white_renders=False, gt_half=True, photo_half=True, variant=args.variant,
                            extra={"verify_camera": cam_check, "generator": "experiments/make_demo_scene.py"})
     size = sum(f.stat().st_size for f in Path(args.out).rglob("*") if f.is_file())
     print(f"wrote {args.out} ({size / 2**20:.2f} MiB, variant {info['variant']})")

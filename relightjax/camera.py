@@ -8,7 +8,7 @@ are not supported (an error).
 
 The camera is host-side set-up data (float64 NumPy); :meth:`Camera.project` is written with
 ``jax.numpy`` so it can be jitted and differentiated, and :meth:`Camera.pixel_rays` inverts the
-distortion of the fixed pixel grid once with ``cv2.undistortPointsIter``.
+distortion of the fixed pixel grid once with ``cv2.undistortPoints`` (iterative, tight criteria).
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ class Camera:
         pix = np.stack([uu, vv], -1).reshape(-1, 1, 2)
         if self.has_distortion:
             crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
-            und = cv2.undistortPointsIter(pix, self.K, self.dist, None, None, crit)
+            und = _undistort(pix, self.K, self.dist, crit)
         else:
             Kinv = np.linalg.inv(self.K)
             h = np.concatenate([pix.reshape(-1, 2), np.ones((pix.shape[0], 1))], 1) @ Kinv.T
@@ -126,6 +126,13 @@ class Camera:
         d = d_cam @ self.R  # R^T @ d for each pixel
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
         return self.center, d
+
+
+def _undistort(pix, K, dist, crit):
+    # OpenCV 4.x names the criteria variant undistortPointsIter; 4.6+/5.x take criteria directly
+    if hasattr(cv2, "undistortPointsIter"):
+        return cv2.undistortPointsIter(pix, K, dist, np.eye(3), np.eye(3), crit)
+    return cv2.undistortPoints(pix, K, dist, None, np.eye(3), np.eye(3), crit)
 
 
 def calibrate_camera(

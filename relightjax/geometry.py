@@ -18,7 +18,9 @@ class Geometry(eqx.Module):
     """Triangle soup in the internal frame, structure of arrays.
 
     ``v0, v1, v2 (T, 3)`` float32 internal coordinates; ``normal (T, 3)`` unit geometric normals
-    (right-handed winding, zero for degenerate triangles); ``part (T,)`` int32 part index.
+    (right-handed winding, zero for degenerate triangles); ``plane (T,)`` the plane offset
+    ``normal . v0`` (from float64: plane-side tests stay well conditioned for small triangles,
+    unlike triple products); ``part (T,)`` int32 part index.
     ``centre (3,)`` and ``scale`` (float) map back: ``world = internal * scale + centre``.
     """
 
@@ -26,6 +28,7 @@ class Geometry(eqx.Module):
     v1: Float[Array, "T 3"]
     v2: Float[Array, "T 3"]
     normal: Float[Array, "T 3"]
+    plane: Float[Array, " T"]
     part: Int[Array, " T"]
     centre: tuple[float, float, float] = eqx.field(static=True)
     scale: float = eqx.field(static=True)
@@ -63,5 +66,8 @@ def prepare_geometry(vertices, faces, face_part=None) -> Geometry:
     n = np.where(ln > 1e-300, n / np.where(ln > 0, ln, 1.0), 0.0)
     part = np.zeros(len(F), np.int32) if face_part is None else np.asarray(face_part, np.int32)
     f32 = lambda x: jnp.asarray(x.astype(np.float32))
-    return Geometry(v0=f32(a), v1=f32(b), v2=f32(c), normal=f32(n), part=jnp.asarray(part),
+    # plane offset of the float32 corners, so the plane passes through the corners that are used
+    a32, n32 = a.astype(np.float32).astype(np.float64), n.astype(np.float32).astype(np.float64)
+    w = np.sum(n32 * (a32 + b.astype(np.float32) + c.astype(np.float32)) / 3.0, axis=1)
+    return Geometry(v0=f32(a), v1=f32(b), v2=f32(c), normal=f32(n), plane=f32(w), part=jnp.asarray(part),
                     centre=tuple(float(x) for x in centre), scale=scale)

@@ -131,9 +131,11 @@ def _bin_pairs(c0, r0, nc, count, total, ntiles, ntx):
 def _camera_coeffs(geom: Geometry, cam_c):
     from .shadow import _cone_coeffs
 
-    nab, nbc, nca, N, vol = _cone_coeffs(geom, cam_c)
-    # (T, 13): the three edge normals, twice the area vector, the oriented volume
-    return jnp.concatenate([nab, nbc, nca, N, vol[:, None]], axis=1)
+    nab, nbc, nca, ok = _cone_coeffs(geom, cam_c)
+    # (T, 13): the three edge normals, the unit normal, and the plane distance w - n.C (zero
+    # when the plane passes through the camera: never hit); t = (w - n.C) / (n.D)
+    num = jnp.where(ok, geom.plane - geom.normal @ cam_c, 0.0)
+    return jnp.concatenate([nab, nbc, nca, geom.normal, num[:, None]], axis=1)
 
 
 @jax.jit
@@ -154,13 +156,14 @@ def _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, dirs_tiles):
             c = coeffs[idx]  # (B, 13); row -1 is all zeros (never hit)
             e = jnp.einsum("pk,bjk->pbj", D, c[:, :12].reshape(-1, 4, 3))  # (P, B, 4)
             eab, ebc, eca, nd = e[..., 0], e[..., 1], e[..., 2], e[..., 3]
-            vol = c[:, 12][None, :]
-            inside = (eab >= 0) & (ebc >= 0) & (eca >= 0) & (vol > 0) & (nd > 0) & (idx[None, :] >= 0)
-            t = jnp.where(inside, vol / jnp.where(inside, nd, 1.0), jnp.inf)
+            num = c[:, 12][None, :]
+            inside = (eab >= 0) & (ebc >= 0) & (eca >= 0) & (num * nd > 0) & (idx[None, :] >= 0)
+            t = jnp.where(inside, num / jnp.where(inside, nd, 1.0), jnp.inf)
             j = jnp.argmin(t, axis=1)
-            tb = jnp.take_along_axis(t, j[:, None], 1)[:, 0]
+            rows = jnp.arange(npx)
+            tb = t[rows, j]
             ib = idx[j]
-            eb = jnp.take_along_axis(e[..., :3], j[:, None, None], 1)[:, 0]
+            eb = e[rows, j, :3]
             better = tb < best_t  # strict: earlier (lower id) candidates win ties
             return (jnp.where(better, tb, best_t), jnp.where(better, ib, best_i),
                     jnp.where(better[:, None], eb, best_e))
@@ -177,7 +180,7 @@ def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
     """Rasterise ``geom`` seen by ``camera`` into a :class:`GBuffer` (once per camera).
 
     Exact ray casting of every pixel centre (distortion included: pixel rays come from
-    ``cv2.undistortPointsIter`` of the pixel grid), binned into 16x16 tiles.
+    iterative ``cv2.undistortPoints`` of the pixel grid), binned into 16x16 tiles.
     """
     H, W = camera.height, camera.width
     Hp, Wp = -(-H // TILE) * TILE, -(-W // TILE) * TILE
@@ -203,18 +206,25 @@ def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
     coeffs = _camera_coeffs(geom, f(cam_c))
     t, tri, e = _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, f(dirs_tiles))
     untile = lambda a: a.reshape(nty, ntx, TILE, TILE, *a.shape[2:]).swapaxes(1, 2).reshape(Hp, Wp, *a.shape[2:])[:H, :W]
-    return _assemble(geom, f(cam_c), f(R), f(d[:H, :W]), untile(t), untile(tri), untile(e))
+    return _assemble(geom, f(cam_c), f(R), f(d[:H, :W]), untile(t), untile(tri))
 
 
 @jax.jit
-def _assemble(geom: Geometry, cam_c, R, D, t, tri, e):
+def _assemble(geom: Geometry, cam_c, R, D, t, tri):
     valid = tri >= 0
     ti = jnp.where(valid, tri, 0)
-    esum = jnp.sum(e, -1, keepdims=True)
-    # barycentrics: weight of corner a is the edge function of the opposite edge bc
-    bary = jnp.stack([e[..., 1], e[..., 2], e[..., 0]], -1) / jnp.where(esum > 0, esum, 1.0)
-    bary = jnp.where(valid[..., None], bary, 0.0)
     pos_i = cam_c + jnp.where(valid, t, 0.0)[..., None] * D
+    # barycentrics from the hit point relative to corner a (well conditioned, unlike ratios of
+    # the triple products for small far-away triangles)
+    a, b, c = geom.v0[ti], geom.v1[ti], geom.v2[ti]
+    e0, e1, ep = b - a, c - a, pos_i - a
+    dot = lambda u, v: jnp.sum(u * v, -1)
+    d00, d01, d11, d20, d21 = dot(e0, e0), dot(e0, e1), dot(e1, e1), dot(ep, e0), dot(ep, e1)
+    den = d00 * d11 - d01 * d01
+    den = jnp.where(den > 0, den, 1.0)
+    bb = (d11 * d20 - d01 * d21) / den
+    bc = (d00 * d21 - d01 * d20) / den
+    bary = jnp.where(valid[..., None], jnp.stack([1.0 - bb - bc, bb, bc], -1), 0.0)
     n = geom.normal[ti]
     n = jnp.where(jnp.sum(n * D, -1, keepdims=True) > 0, -n, n)
     n = jnp.where(valid[..., None], n, 0.0)

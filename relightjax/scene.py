@@ -150,6 +150,11 @@ def _desc(v) -> str:
     return f"a value of type {type(v).__name__}"
 
 
+def _printable(text: str) -> str:
+    # messages are one line: escape newlines and other control characters from user strings
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
+
+
 def _join(prefix: str, key) -> str:
     return f"{prefix}.{key}" if prefix else str(key)
 
@@ -161,7 +166,7 @@ class _Ctx:
         self.path = path
 
     def fail(self, key: str, message: str):
-        raise SceneError(message, path=self.path, key=key or None)
+        raise SceneError(_printable(message), path=self.path, key=_printable(key) if key else None)
 
     def mapping(self, value, key: str) -> dict:
         if not isinstance(value, dict):
@@ -281,7 +286,8 @@ def parse_lighting(data, path, key_prefix: str = "lighting") -> Lighting:
                 akey = _join(k, "angular_diameter_deg")
                 ang = ctx.number(item["angular_diameter_deg"], akey, "a number of degrees in [0, 20)")
                 if not 0.0 <= ang < 20.0:
-                    ctx.fail(akey, f"expected a number of degrees in [0, 20), got {_desc(item['angular_diameter_deg'])}")
+                    ctx.fail(akey, "expected a number of degrees in [0, 20), got "
+                             f"{_desc(item['angular_diameter_deg'])}")
             suns.append((direction, irradiance, ang))
         else:
             position = ctx.vector(item["position"], 3, _join(k, "position"), "[x, y, z]")
@@ -407,7 +413,8 @@ def load_scene(path) -> Scene:
         if c.get("albedo") is not None:
             albedo = ctx.vector(c["albedo"], 3, "calibration.albedo", "[r, g, b] in [0, 1]", nonneg=True)
             if np.any(albedo > 1):
-                ctx.fail("calibration.albedo", f"expected a reflectance [r, g, b] in [0, 1], got {albedo.tolist()}")
+                ctx.fail("calibration.albedo",
+                         f"expected a reflectance [r, g, b] in [0, 1], got {albedo.tolist()}")
         calib = (parts, mask_path, albedo)
 
     mesh = _wrap(ctx, "mesh", load_mesh, mesh_path)

@@ -115,53 +115,54 @@ def occluded_directional(
     # so a shared edge's coefficients are exact negations of each other.
     V = jnp.stack([geom.v0, geom.v1, geom.v2])  # (3, T, 3): corner, triangle, xyz
     dot = lambda P, u: P[..., 0] * u[0] + P[..., 1] * u[1] + P[..., 2] * u[2]
-    X, Y, H = dot(V, e1), dot(V, e2), dot(V, d)  # (3, T)
+    X, Y = dot(V, e1), dot(V, e2)  # (3, T)
     Xn, Yn = jnp.roll(X, -1, 0), jnp.roll(Y, -1, 0)  # next corner: edges ab, bc, ca
     C, A, B = X * Yn - Y * Xn, Y - Yn, Xn - X  # E(q) = C + A qx + B qy, antisymmetric
     (Cab, Cbc, Cca), (Aab, Abc, Aca), (Bab, Bbc, Bca) = C, A, B
-    ha, hb, hc = H
     x = X
     area2 = Cab + Cbc + Cca
     ok = jnp.abs(area2) > 0
     s = jnp.where(area2 >= 0, 1.0, -1.0).astype(x.dtype)
     Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca = (s * v for v in (Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca))
     Cab = jnp.where(ok, Cab, -1.0)
-    inv = jnp.where(ok, 1.0 / jnp.where(ok, jnp.abs(area2), 1.0), 0.0)
-    # depth of the triangle's plane at q, as a linear form: barycentric interpolation of h
-    Hc = (Cbc * ha + Cca * hb + Cab * hc) * inv
-    Hx = (Abc * ha + Aca * hb + Aab * hc) * inv
-    Hy = (Bbc * ha + Bca * hb + Bab * hc) * inv
+    # the occluder must lie between the point and the sun: the ray p + t d meets the
+    # triangle's plane at t > 0, i.e. (w - n.p) has the sign of n.d (well conditioned for tiny
+    # triangles, unlike interpolating a depth through the edge functions)
+    nd = geom.normal @ d
+    sd = jnp.where(ok & (nd != 0), jnp.sign(nd), 0.0).astype(x.dtype)
+    nx, ny, nz = (geom.normal[:, k] * sd for k in range(3))
+    w = geom.plane * sd
 
-    qx, qy, qh = dot(points, e1), dot(points, e2), dot(points, d)
+    qx, qy = dot(points, e1), dot(points, e2)
+    px, py, pz = points[:, 0], points[:, 1], points[:, 2]
     ign = ignore_tri
 
     def hit(c, i):
-        cab, aab, bab, cbc, abc, bbc, cca, aca, bca, hc_, hx_, hy_ = c
+        cab, aab, bab, cbc, abc, bbc, cca, aca, bca, nx_, ny_, nz_, w_ = c
         eab = cab + aab * qx + bab * qy
         ebc = cbc + abc * qx + bbc * qy
         eca = cca + aca * qx + bca * qy
         inside = (eab >= 0) & (ebc >= 0) & (eca >= 0)
-        r = inside & (hc_ + hx_ * qx + hy_ * qy > qh)
+        r = inside & (w_ - (nx_ * px + ny_ * py + nz_ * pz) > 0)
         return r if ign is None else r & (ign != i)
 
-    coeffs = (Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca, Hc, Hx, Hy)
-    never = (-1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    coeffs = (Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca, nx, ny, nz, w)
+    never = (-1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
     return _reduce_over_triangles(coeffs, hit, points.shape[0], never)
 
 
 def _cone_coeffs(geom: Geometry, apex: Float[Array, "3"]):
     """Per-triangle edge normals seen from ``apex``, oriented so inside means all >= 0.
 
-    Returns ``(nab, nbc, nca, N, vol)``: (T, 3) edge normals, (T, 3) their sum (twice the area
-    vector) and (T,) the oriented triple product ``a'.(b' x c')`` (0 for a plane through apex).
+    Returns ``(nab, nbc, nca, ok)``: (T, 3) edge normals and (T,) bool, False for a triangle
+    whose plane passes through the apex (it cannot be hit from there).
     """
     P = jnp.stack([geom.v0, geom.v1, geom.v2]) - apex  # (3, T, 3), one op for every corner
     nab, nbc, nca = jnp.cross(P, jnp.roll(P, -1, 0))  # one op for every edge (watertight)
     c = P[2]
     vol = jnp.sum(nab * c, -1)
     s = jnp.where(vol >= 0, 1.0, -1.0).astype(P.dtype)[:, None]
-    nab, nbc, nca = s * nab, s * nbc, s * nca
-    return nab, nbc, nca, nab + nbc + nca, jnp.abs(vol)
+    return s * nab, s * nbc, s * nca, vol != 0
 
 
 def occluded_toward_point(
@@ -174,23 +175,28 @@ def occluded_toward_point(
 
     The edge normals of every triangle as seen from the light are computed once; a point ``p``
     is shadowed by a triangle if ``D = p - light`` lies in its cone (three dot products >= 0)
-    and beyond it (``N.D > vol``, i.e. the hit parameter along D is below 1).
+    and ``p`` and the light lie on opposite sides of the triangle's plane.
     """
-    nab, nbc, nca, N, vol = _cone_coeffs(geom, light)
+    nab, nbc, nca, ok = _cone_coeffs(geom, light)
+    sl = geom.normal @ light - geom.plane  # light's side of each plane
+    sg = jnp.where(ok & (sl != 0), -jnp.sign(sl), 0.0).astype(light.dtype)
+    nx, ny, nz = (geom.normal[:, k] * sg for k in range(3))
+    w = geom.plane * sg
     D = points - light
     Dx, Dy, Dz = D[:, 0], D[:, 1], D[:, 2]
+    px, py, pz = points[:, 0], points[:, 1], points[:, 2]
     ign = ignore_tri
 
     def hit(c, i):
-        ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, nx_, ny_, nz_, v_ = c
+        ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, nx_, ny_, nz_, w_ = c
         e1 = ax_ * Dx + ay_ * Dy + az_ * Dz
         e2 = bx_ * Dx + by_ * Dy + bz_ * Dz
         e3 = cx_ * Dx + cy_ * Dy + cz_ * Dz
-        r = (e1 >= 0) & (e2 >= 0) & (e3 >= 0) & (nx_ * Dx + ny_ * Dy + nz_ * Dz > v_) & (v_ > 0)
+        r = (e1 >= 0) & (e2 >= 0) & (e3 >= 0) & (nx_ * px + ny_ * py + nz_ * pz - w_ > 0)
         return r if ign is None else r & (ign != i)
 
-    coeffs = (*nab.T, *nbc.T, *nca.T, *N.T, vol)
-    never = (0,) * 12 + (0.0,)
+    coeffs = (*nab.T, *nbc.T, *nca.T, nx, ny, nz, w)
+    never = (0,) * 9 + (0.0, 0.0, 0.0, 1.0)
     return _reduce_over_triangles(coeffs, hit, points.shape[0], never)
 
 
@@ -209,11 +215,12 @@ def any_hit(
     """
     ox, oy, oz = origins[:, 0], origins[:, 1], origins[:, 2]
     dx, dy, dz = directions[:, 0], directions[:, 1], directions[:, 2]
-    Nt = jnp.cross(geom.v1 - geom.v0, geom.v2 - geom.v0)
+    Nt = geom.normal
+    wt = geom.plane
     ign = ignore_tri
 
     def hit(c, i):
-        a0, a1, a2, b0, b1, b2, c0, c1, c2, n0, n1, n2 = c
+        a0, a1, a2, b0, b1, b2, c0, c1, c2, n0, n1, n2, w_ = c
         ax_, ay_, az_ = a0 - ox, a1 - oy, a2 - oz
         bx_, by_, bz_ = b0 - ox, b1 - oy, b2 - oz
         cx_, cy_, cz_ = c0 - ox, c1 - oy, c2 - oz
@@ -227,10 +234,10 @@ def any_hit(
         den = n0 * dx + n1 * dy + n2 * dz
         sg = jnp.where(den >= 0, 1.0, -1.0).astype(dx.dtype)
         inside = (sg * eab >= 0) & (sg * ebc >= 0) & (sg * eca >= 0) & (den != 0)
-        num = sg * (n0 * ax_ + n1 * ay_ + n2 * az_)  # t * |den|
+        num = sg * (w_ - (n0 * ox + n1 * oy + n2 * oz))  # t * |den|
         r = inside & (num > 0) & (num < tmax * jnp.abs(den))
         return r if ign is None else r & (ign != i)
 
-    coeffs = (*geom.v0.T, *geom.v1.T, *geom.v2.T, *Nt.T)
-    never = (0,) * 12
+    coeffs = (*geom.v0.T, *geom.v1.T, *geom.v2.T, *Nt.T, wt)
+    never = (0,) * 13
     return _reduce_over_triangles(coeffs, hit, origins.shape[0], never)

@@ -87,7 +87,8 @@ def test_png_16bit_round_trip(tmp_path):
     # independent decoder: OpenCV reads the 16-bit code values (BGR)
     codes = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)[..., ::-1]
     assert codes.dtype == np.uint16
-    np.testing.assert_array_equal(codes, np.round(colour.cctf_encoding(img.astype(np.float64), function="sRGB") * 65535))
+    expect = np.round(colour.cctf_encoding(img.astype(np.float64), function="sRGB") * 65535)
+    np.testing.assert_array_equal(codes, expect)
     np.testing.assert_allclose(read_image(p), img, atol=2e-5)
 
 

@@ -417,12 +417,13 @@ def _yaml(path, data) -> None:
 
 def write_bundle(desc: SceneDescription, out_dir, *, spp: int = 64, max_depth: int = 6,
                  seed: int = 0, white_renders: bool = True, white_spp: int | None = None,
-                 gt_half: bool = False, image: str = "photo.exr", variant: str | None = None,
-                 extra: dict | None = None, log=print) -> dict:
+                 gt_half: bool = False, photo_half: bool = False, image: str = "photo.exr",
+                 variant: str | None = None, extra: dict | None = None, log=print) -> dict:
     """Render and write the whole bundle into ``out_dir`` (layout in the module docstring).
 
-    ``image``: which photo ``scene.yaml`` names (``photo.exr`` or ``photo.png``); ``gt_half``:
-    ground truths as half-float EXR; ``white_renders``: write ``white/``; ``extra``: more entries
+    ``image``: which photo ``scene.yaml`` names (``photo.exr`` or ``photo.png``); ``gt_half`` /
+    ``photo_half``: ground truths / photo as half-float EXR (relative precision 2^-11, to keep
+    a bundle small); ``white_renders``: write ``white/``; ``extra``: more entries
     for ``reference.json``. Returns the ``reference.json`` content.
     """
     import mitsuba as mi
@@ -444,7 +445,7 @@ def write_bundle(desc: SceneDescription, out_dir, *, spp: int = 64, max_depth: i
 
     write_glb(desc.parts, os.path.join(out_dir, "scene.glb"))
     photo = timed("photo", lighting=original, spp=spp)
-    write_exr(os.path.join(out_dir, "photo.exr"), photo)
+    write_exr(os.path.join(out_dir, "photo.exr"), photo, half=photo_half)
     write_png_srgb(os.path.join(out_dir, "photo.png"), photo)
     cam = desc.camera
     scene_yaml = {
@@ -482,7 +483,8 @@ def write_bundle(desc: SceneDescription, out_dir, *, spp: int = 64, max_depth: i
         "sun_model": (f"angular_diameter_deg > 0: emissive sphere at {_SUN_DISTANCE_FACTOR:g} x scene size "
                       "with radiance E / (pi sin^2(half angle)); 0: directional emitter"),
         "ambient_model": "constant emitter, radiance ambient / pi",
-        "photo": {"exr": "float32", "png": "8-bit sRGB (colour.cctf_encoding), clipped to [0, 1]"},
+        "photo": {"exr": "half" if photo_half else "float32",
+                  "png": "8-bit sRGB (colour.cctf_encoding), clipped to [0, 1]"},
         "gt_format": "half" if gt_half else "float32",
         "white": ("irradiance = pi * radiance of an albedo-1 copy, direct light only; direct_*: the "
                   "lights without sky; sky: the sky alone at unit ambient") if white_renders else None,

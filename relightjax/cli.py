@@ -1,0 +1,111 @@
+"""Command line: ``relightjax demo | relight`` (thin: parse, call the library, write files).
+
+Bad input (files, keys, values) is reported as one sentence on stderr with exit status 2 and no
+traceback; outputs are written atomically, so a failed run leaves no half-written file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from .errors import NumericalError, SceneError
+
+_IMAGE_EXTS = (".exr", ".png", ".jpg", ".jpeg", ".tif", ".tiff", ".hdr")
+
+
+def _check_output_image(path: str, flag: str = "-o") -> str:
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in _IMAGE_EXTS:
+        raise SceneError(f"expected an image file name ending in one of {', '.join(_IMAGE_EXTS)}, got {path!r}",
+                         key=flag)
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise SceneError(f"the output folder {folder!r} does not exist", key=flag)
+    return path
+
+
+def _bake_options(args):
+    from .bake import BakeOptions
+
+    for name in ("sun_samples", "sky_samples"):
+        v = getattr(args, name)
+        if v < (1 if name == "sun_samples" else 0):
+            raise SceneError(f"expected a count >= {1 if name == 'sun_samples' else 0}, got {v}",
+                             key="--" + name.replace("_", "-"))
+    return BakeOptions(sun_samples=args.sun_samples, sky_samples=args.sky_samples, seed=args.seed)
+
+
+def cmd_relight(args) -> int:
+    from .io import write_image
+    from .pipeline import prepare
+    from .scene import load_lighting, load_scene
+
+    _check_output_image(args.output)
+    if args.ratio:
+        _check_output_image(args.ratio, "--ratio")
+    scene = load_scene(args.scene)
+    if scene.lighting is None:
+        raise SceneError("the scene has no original 'lighting' block, which `relight` needs as the original "
+                         "lighting (add one, or estimate it once the light fit exists)",
+                         path=args.scene, key="lighting")
+    target = load_lighting(args.lighting)
+    prep = prepare(scene, options=_bake_options(args))
+    relit, aux = prep.relighter(target, return_aux=True)
+    write_image(args.output, relit)
+    if args.ratio:
+        write_image(args.ratio, aux["ratio"])
+    print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    run_demo(args.output, options=_bake_options(args), frames=args.frames)
+    return 0
+
+
+def _add_bake_args(p):
+    p.add_argument("--sun-samples", type=int, default=64,
+                   help="sun-disc samples for the soft shadows of the bake (default 64)")
+    p.add_argument("--sky-samples", type=int, default=64,
+                   help="sky directions for sky occlusion in the bake and the frames (0 = constant ambient)")
+    p.add_argument("--seed", type=int, default=0, help="Monte Carlo seed of the bake")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="relightjax", description="Model-based image relighting in JAX.")
+    sub = ap.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("demo", help="relight the bundled scene under new lightings and write a Fig. 3 panel")
+    p.add_argument("-o", "--output", default="demo_out", help="output folder (default ./demo_out)")
+    p.add_argument("--frames", type=int, default=20, help="frames timed per lighting (default 20)")
+    _add_bake_args(p)
+    p.set_defaults(func=cmd_demo)
+    p = sub.add_parser("relight", help="relight a scene's photo under a new lighting")
+    p.add_argument("scene", help="scene.yaml (its 'lighting' is the original lighting)")
+    p.add_argument("lighting", help="LIGHTING.yaml: the new lighting")
+    p.add_argument("-o", "--output", required=True, help="output image (.exr linear, .png sRGB, ...)")
+    p.add_argument("--ratio", help="also write the ratio map I_r/I_o (float, best as .exr)")
+    _add_bake_args(p)
+    p.set_defaults(func=cmd_relight)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except SceneError as e:
+        print(f"relightjax: error: {e}", file=sys.stderr)
+        return 2
+    except NumericalError as e:
+        print(f"relightjax: numerical failure: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""Rasteriser: exact primary visibility, checked against OpenCV projection and Embree ray casts."""
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from relightjax.geometry import prepare_geometry
+from relightjax.raster import rasterize
+from scenes import box, box_on_plane, concat, look_at_camera, quad
+
+
+def embree_ids(V, F, cam):
+    m = trimesh.Trimesh(V, F, process=False)
+    assert "embree" in type(m.ray).__module__, "Embree ray caster missing (embreex): the reference would be slow"
+    o, d = cam.pixel_rays()
+    d = d.reshape(-1, 3)
+    idx, ray = m.ray.intersects_id(np.broadcast_to(o, d.shape), d, multiple_hits=False)
+    ref = -np.ones(len(d), int)
+    ref[ray] = idx
+    return ref.reshape(cam.height, cam.width)
+
+
+def clutter_scene(n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    parts = [quad([[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]])]
+    for _ in range(n):
+        c = rng.uniform(-4, 4, 2)
+        s = rng.uniform(0.1, 0.7, 3)
+        parts.append(box([c[0] - s[0], c[1] - s[1], 0], [c[0] + s[0], c[1] + s[1], 2 * s[2]]))
+    sph = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    parts.append((np.asarray(sph.vertices) + [0, 0, 2.5], np.asarray(sph.faces)))
+    return concat(*parts)
+
+
+@pytest.mark.parametrize("dist", [(), (0.06, -0.03, 0.001, 0.0005, 0.0)])
+def test_raster_matches_embree_and_opencv(dist):
+    V, F, P = clutter_scene()
+    cam = look_at_camera([9, -7, 6], [0, 0, 0.5], 300, 190, 260.0, fy=255.0, cx=140.5, cy=101.2, dist=dist)
+    gb = rasterize(prepare_geometry(V, F, P), cam)
+    tri = np.asarray(gb.tri_id)
+    ref = embree_ids(V, F, cam)
+    agree = np.mean(tri == ref)
+    assert agree >= 0.999, agree
+    # every hit position projects back onto its pixel centre (OpenCV's own projection)
+    valid = tri >= 0
+    pos = np.asarray(gb.position, np.float64)[valid]
+    rvec, _ = cv2.Rodrigues(cam.R)
+    uv, _ = cv2.projectPoints(pos, rvec, cam.t, cam.K, cam.dist if cam.dist.size else None)
+    vv, uu = np.nonzero(valid)
+    err = np.linalg.norm(uv.reshape(-1, 2) - np.stack([uu, vv], -1), axis=1)
+    assert np.percentile(err, 99.9) < 0.01
+    # geometric normals face the camera, part ids follow the triangles
+    to_cam = cam.center - pos
+    assert np.all(np.sum(np.asarray(gb.normal)[valid] * to_cam, -1) > 0)
+    np.testing.assert_array_equal(np.asarray(gb.part)[valid], P[tri[valid]])
+    # barycentrics reproduce the position
+    b = np.asarray(gb.bary)[valid]
+    corners = V[F[tri[valid]]]
+    np.testing.assert_allclose(np.einsum("nk,nkj->nj", b, corners), pos, atol=2e-5 * 12)
+
+
+def test_ground_plane_behind_camera_no_artefacts():
+    # a huge ground plane that passes under and behind a low camera (near-plane crossing)
+    V, F, P = concat(quad([[-100, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]]),
+                     box([-0.5, -0.5, 0], [0.5, 0.5, 1]))
+    cam = look_at_camera([0, -3, 0.4], [0, 0, 0.4], 160, 120, 120.0)
+    gb = rasterize(prepare_geometry(V, F, P), cam)
+    ref = embree_ids(V, F, cam)
+    assert np.mean(np.asarray(gb.tri_id) == ref) >= 0.9995
+    # the upper half of the image sees the sky (no geometry), not a reflected ground
+    assert np.all(np.asarray(gb.tri_id)[:5] == -1)
+    d = np.asarray(gb.depth)
+    assert np.all(d[np.asarray(gb.tri_id) >= 0] > 0)
+
+
+def test_empty_view_and_scale_invariance():
+    V, F, P = box_on_plane()
+    cam = look_at_camera([6, -5, 4], [0, 0, 0.3], 64, 48, 60.0)
+    ids = [np.asarray(rasterize(prepare_geometry(V * s + off, F, P),
+                                look_at_camera(np.array([6, -5, 4]) * s + off, np.array([0, 0, 0.3]) * s + off,
+                                               64, 48, 60.0)).tri_id)
+           for s, off in [(1.0, 0.0), (1e-3, 0.0), (1e4, 0.0), (1.0, 1e5)]]
+    for other in ids[1:]:
+        assert np.mean(other == ids[0]) >= 0.999
+    away = look_at_camera([6, -5, 4], [20, -5, 4], 32, 24, 30.0)
+    assert np.all(np.asarray(rasterize(prepare_geometry(V, F, P), away).tri_id) == -1)
