@@ -75,9 +75,24 @@ class Relighter(eqx.Module):
         L = np.asarray(photo, np.float32).reshape(-1, 3)
         if L.shape[0] != H * W:
             raise ValueError(f"photo has {L.shape[0]} pixels, the G-buffer {H}x{W}")
-        Io = np.asarray(baked.irradiance, np.float32).reshape(-1, 3)
-        valid = np.asarray(gb.valid).reshape(-1)
-        part = np.asarray(gb.part).reshape(-1)
+        lo = baked.lighting
+        return Relighter.from_samples(
+            L, surface_from_gbuffer(gb), np.asarray(gb.part).reshape(-1), geom, lo,
+            np.asarray(baked.irradiance).reshape(-1, 3), np.asarray(baked.sky).reshape(-1),
+            np.asarray(baked.sun_terms).reshape(lo.num_suns, H * W),
+            np.asarray(baked.point_terms).reshape(lo.num_points, H * W), (H, W),
+            clip_level=clip_level, photo_invalid=photo_invalid)
+
+    @staticmethod
+    def from_samples(L, surf: Surface, part, geom: Geometry, lo: Lighting, Io, sky, sun_terms, point_terms,
+                     shape, clip_level=None, photo_invalid=None) -> "Relighter":
+        """Build from flattened samples (pixels, or the vertices of the per-vertex variant):
+        ``L (N, 3)`` observed values, ``surf``, ``part (N,)``, baked ``Io (N, 3)``, ``sky (N,)``,
+        ``sun_terms (S0, N)``, ``point_terms (P0, N)``; ``shape`` the output shape (prod = N)."""
+        L = np.asarray(L, np.float32)
+        Io = np.asarray(Io, np.float32)
+        valid = np.asarray(surf.valid)
+        part = np.asarray(part)
         med = np.median(Io[valid], axis=0) if valid.any() else np.ones(3, np.float32)
         med = np.where(med > 0, med, max(float(np.max(Io)) if Io.size else 0.0, 1e-30)).astype(np.float32)
         finite = np.all(np.isfinite(L), -1)
@@ -99,16 +114,13 @@ class Relighter(eqx.Module):
         A[unrel] = fallback[unrel]
         clip_px = valid & clipped & finite
         A[clip_px] = np.maximum(Lf[clip_px] / np.maximum(Io[clip_px], RELIABLE_REL * med), fallback[clip_px])
-        lo = baked.lighting
         return Relighter(
             albedo=jnp.asarray(A), photo=jnp.asarray(Lf), irradiance_o=jnp.asarray(Io),
-            reliable=jnp.asarray(reliable), surf=surface_from_gbuffer(gb),
-            sky=jnp.asarray(baked.sky).reshape(-1), delta=jnp.asarray(DELTA_REL * med),
+            reliable=jnp.asarray(reliable), surf=surf, sky=jnp.asarray(sky, jnp.float32),
+            delta=jnp.asarray(DELTA_REL * med),
             sun_direction_o=lo.sun_direction, sun_diameter_o=lo.sun_angular_diameter_deg,
-            sun_terms_o=jnp.asarray(baked.sun_terms).reshape(lo.num_suns, H * W),
-            point_position_o=lo.point_position,
-            point_terms_o=jnp.asarray(baked.point_terms).reshape(lo.num_points, H * W),
-            geom=geom, shape=(H, W))
+            sun_terms_o=jnp.asarray(sun_terms, jnp.float32), point_position_o=lo.point_position,
+            point_terms_o=jnp.asarray(point_terms, jnp.float32), geom=geom, shape=tuple(shape))
 
     def __call__(self, lighting: Lighting, return_aux: bool = False):
         """Relit image ``(H, W, 3)`` float32 linear; with ``return_aux`` also a dict with
