@@ -14,7 +14,6 @@ The ``white/`` oracle renders are left out to keep the bundle small; ground trut
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -32,50 +31,25 @@ from relightjax.reference import shapes  # noqa: E402
 CARD_ALBEDO = 0.8
 
 
-def texture(gray: np.ndarray, tint, contrast: float = 0.5) -> np.ndarray:
-    """A linear RGB albedo texture ``H W 3`` from an 8-bit sRGB grey image: ``tint`` times a
-    pattern of mean 1 whose deviations are scaled by ``contrast``."""
-    import colour
-
-    g = colour.cctf_decoding(gray.astype(np.float64) / 255.0, function="sRGB")
-    g = 1.0 + contrast * (g / g.mean() - 1.0)
-    return (np.clip(g, 0.05, None)[..., None] * np.asarray(tint)).astype(np.float32)
-
-
-def card_parts(x: float, y: float, size: float = 0.3, lift: float = 0.003):
-    """The calibration object near ``(x, y)``: its three pieces as one mesh (part ``card``)."""
-    flat = shapes.rect([x, y, lift], [1, 0, 0], [0, 1, 0], size, size)  # normal +z
-    upright = shapes.rect([x, y + size / 2, lift + size / 2], [1, 0, 0], [0, 0, 1], size, size)  # normal -y
-    n = np.array([-0.5, -0.5, 0.7])  # the triangle faces up, left and toward the camera
-    n /= np.linalg.norm(n)
-    nh = np.array([n[0], n[1], 0.0]) / np.hypot(n[0], n[1])
-    b = np.array([-nh[1], nh[0], 0.0])  # its base edge, on the ground
-    w = np.cross(n, b)  # up along the triangle
-    c = np.array([x + 0.75 * size + 0.1, y, lift])
-    tri = shapes.triangle(c - 0.6 * size * b, c + 0.6 * size * b, c + 1.1 * size * w)
-    return shapes.concatenate([flat, upright, tri])
-
-
 def demo_scene(width: int, height: int) -> rm.SceneDescription:
     from skimage import data
 
-    ground_tex = texture(data.gravel(), [0.42, 0.38, 0.31], contrast=0.35)
-    brick_tex = texture(np.rot90(data.brick()), [0.50, 0.26, 0.18], contrast=0.6)
+    ground_tex = shapes.albedo_texture(data.gravel(), [0.42, 0.38, 0.31], contrast=0.35)
+    brick_tex = shapes.albedo_texture(np.rot90(data.brick()), [0.50, 0.26, 0.18], contrast=0.6)
     parts = [
         rm.Part("ground", shapes.rect([0, 0, 0], [1, 0, 0], [0, 1, 0], 20.0, 20.0, tile=3.0), ground_tex),
-        rm.Part("wall", shapes.rect([0, 2.0, 1.25], [-1, 0, 0], [0, 0, 1], 10.0, 2.5, tile=2.4), brick_tex),
+        rm.Part("wall", shapes.rect([0, 2.0, 1.25], [1, 0, 0], [0, 0, 1], 10.0, 2.5, tile=2.4), brick_tex),
         rm.Part("speaker", shapes.box([-0.8, 0.3, 0.45], [0.45, 0.4, 0.9]), (0.3, 0.3, 0.3)),
-        rm.Part("card", card_parts(0.75, -0.75), (CARD_ALBEDO,) * 3),
+        rm.Part("card", shapes.calibration_card(0.75, -0.75), (CARD_ALBEDO,) * 3),
     ]
     camera = rm.LookAtCamera(origin=(0.25, -3.9, 2.75), target=(0.0, 0.3, 0.4), up=(0, 0, 1),
                              fov_deg=58.0, width=width, height=height, principal_offset=(0.02, -0.03))
-    sun = lambda d, e: {"type": "sun", "direction": d, "irradiance": e, "angular_diameter_deg": 0.53}
-    original = {"ambient": [0.6, 0.7, 0.9], "lights": [sun([-0.55, -0.35, 0.76], [3.0, 2.9, 2.7])]}
+    original = {"ambient": [0.6, 0.7, 0.9], "lights": [rm.sun([-0.55, -0.35, 0.76], [3.0, 2.9, 2.7])]}
     targets = {
-        "sun_moved": {"ambient": [0.6, 0.7, 0.9], "lights": [sun([0.7, -0.15, 0.6], [3.0, 2.9, 2.7])]},
+        "sun_moved": {"ambient": [0.6, 0.7, 0.9], "lights": [rm.sun([0.7, -0.15, 0.6], [3.0, 2.9, 2.7])]},
         "point_light": {"ambient": [0.05, 0.05, 0.06],
-                        "lights": [{"type": "point", "position": [0.0, -0.3, 1.0], "intensity": [4.0, 3.8, 3.4]}]},
-        "sunset": {"ambient": [0.25, 0.25, 0.35], "lights": [sun([-0.85, -0.45, 0.22], [2.6, 1.5, 0.6])]},
+                        "lights": [rm.point([0.0, -0.3, 1.0], [4.0, 3.8, 3.4])]},
+        "sunset": {"ambient": [0.25, 0.25, 0.35], "lights": [rm.sun([-0.85, -0.45, 0.22], [2.6, 1.5, 0.6])]},
     }
     return rm.SceneDescription(parts, camera, original, targets,
                                calibration={"parts": ["card"], "albedo": [CARD_ALBEDO] * 3})
@@ -99,7 +73,7 @@ def main(argv=None) -> None:
         raise SystemExit(f"camera conversion is off: median reprojection error {cam_check['median_px']:.3f} px")
     info = rm.write_bundle(desc, args.out, spp=args.spp, max_depth=args.max_depth, seed=args.seed,
                            white_renders=False, gt_half=True, photo_half=True, variant=args.variant,
-                           extra={"verify_camera": cam_check, "generator": "experiments/make_demo_scene.py"})
+                           extra={"verify_camera": cam_check, "command": " ".join(sys.argv)})
     size = sum(f.stat().st_size for f in Path(args.out).rglob("*") if f.is_file())
     print(f"wrote {args.out} ({size / 2**20:.2f} MiB, variant {info['variant']})")
 

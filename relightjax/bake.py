@@ -22,7 +22,6 @@ from .irradiance import (Surface, combine, point_term, soft_sun_term, sky_visibi
                          sun_cone_samples)
 from .lights import Lighting
 from .raster import GBuffer
-from .shadow import offset_points
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,9 +55,8 @@ class Bake(eqx.Module):
 
 def surface_from_gbuffer(gb: GBuffer) -> Surface:
     """Flatten a G-buffer into shadow-ray-ready :class:`Surface` samples (N = H * W)."""
-    n = gb.normal.reshape(-1, 3)
-    p = offset_points(gb.position_internal.reshape(-1, 3), n)
-    return Surface(position=p, normal=n, tri=gb.tri_id.reshape(-1), valid=gb.valid.reshape(-1))
+    return Surface.from_points(gb.position_internal.reshape(-1, 3), gb.normal.reshape(-1, 3),
+                               gb.tri_id.reshape(-1), gb.valid.reshape(-1))
 
 
 def to_internal_points(geom: Geometry, p: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
@@ -73,7 +71,7 @@ _combine = jax.jit(combine)
 
 def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions()):
     """Unit terms and ``I_o`` at arbitrary surface samples: ``(I_o (N,3), sky (N,), suns (S,N), points (P,N))``."""
-    N = surf.position.shape[0]
+    N = surf.size
     if options.sky_samples > 0 and options.shadows:
         dirs = jnp.asarray(sphere_directions(options.sky_samples, options.seed))
         sky = _sky(surf, dirs, geom)
@@ -87,14 +85,14 @@ def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: Bak
             dirs = jnp.asarray(sun_cone_samples(d, a, options.sun_samples, options.seed + 1000 + i))
             suns.append(_soft(surf, dirs, geom))
         else:
-            cos = jnp.maximum(surf.normal @ jnp.asarray(d, jnp.float32), 0.0)
+            cos = jnp.maximum(jnp.asarray(d, jnp.float32) @ surf.normal, 0.0)
             suns.append(jnp.where(surf.valid, cos, 0.0))
     points = [_point(surf, to_internal_points(geom, lighting.point_position[j]), geom, shadows=options.shadows)
               for j in range(lighting.num_points)]
     sun_terms = jnp.stack(suns) if suns else jnp.zeros((0, N), jnp.float32)
     point_terms = jnp.stack(points) if points else jnp.zeros((0, N), jnp.float32)
     I = _combine(lighting.ambient, sky, lighting.sun_irradiance, sun_terms, lighting.point_intensity, point_terms)
-    return I, sky, sun_terms, point_terms
+    return I.T, sky, sun_terms, point_terms
 
 
 def bake(gb: GBuffer, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions()) -> Bake:

@@ -23,29 +23,50 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import Geometry
 from .lights import safe_normalize
-from .shadow import occluded_directional, occluded_toward_point
+from .shadow import occluded_directional_soa, occluded_toward_point_soa, offset_points_soa
 
 
 class Surface(eqx.Module):
     """Flattened surface samples: what a G-buffer (or the vertices of a mesh) gives.
 
-    ``position (N, 3)`` internal frame, already offset off the surface for shadow rays;
-    ``normal (N, 3)`` unit, facing the viewer; ``tri (N,)`` own triangle (skipped by shadow
-    rays, -1 for none); ``valid (N,)`` bool.
+    Structure of arrays (XLA:CPU vectorises ``(3, N)`` about 4x better than ``(N, 3)``):
+    ``position (3, N)`` internal frame, already offset off the surface for shadow rays;
+    ``normal (3, N)`` unit, facing the viewer; ``tri (N,)`` own triangle (skipped by shadow
+    rays, -1 for none); ``valid (N,)`` bool. Build from ``(N, 3)`` data with :meth:`from_points`.
     """
 
-    position: Float[Array, "N 3"]
-    normal: Float[Array, "N 3"]
+    position: Float[Array, "3 N"]
+    normal: Float[Array, "3 N"]
     tri: Int[Array, " N"]
     valid: Bool[Array, " N"]
+
+    @staticmethod
+    def from_points(position: Float[Array, "N 3"], normal: Float[Array, "N 3"], tri=None, valid=None,
+                    offset: bool = True) -> "Surface":
+        """From ``(N, 3)`` positions (internal frame) and unit normals; offsets the positions
+        off the surface for shadow rays unless ``offset=False``."""
+        p = jnp.asarray(position, jnp.float32).T
+        n = jnp.asarray(normal, jnp.float32).T
+        N = p.shape[1]
+        tri = jnp.full((N,), -1, jnp.int32) if tri is None else jnp.asarray(tri, jnp.int32)
+        valid = jnp.ones((N,), bool) if valid is None else jnp.asarray(valid, bool)
+        return Surface(position=offset_points_soa(p, n) if offset else p, normal=n, tri=tri, valid=valid)
+
+    @property
+    def size(self) -> int:
+        return int(self.tri.shape[0])
+
+
+def _dot3(n, d):
+    return n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
 
 
 def sun_term(surf: Surface, direction: Float[Array, "3"], geom: Geometry, shadows: bool = True) -> Float[Array, " N"]:
     """Unit irradiance ``max(0, n.s) V`` from one directional light; ``direction`` unit."""
-    cos = jnp.maximum(surf.normal @ direction, 0.0)
+    cos = jnp.maximum(_dot3(surf.normal, direction), 0.0)
     if not shadows:
         return jnp.where(surf.valid, cos, 0.0)
-    occ = occluded_directional(surf.position, direction, geom, surf.tri)
+    occ = occluded_directional_soa(surf.position, direction, geom, surf.tri)
     return jnp.where(surf.valid & ~occ, cos, 0.0)
 
 
@@ -55,13 +76,12 @@ def point_term(surf: Surface, position: Float[Array, "3"], geom: Geometry, shado
     ``position`` is in the internal frame. A light on or inside a surface (r -> 0) is bounded
     by a distance floor of 1e-6 of the scene radius instead of turning into Inf.
     """
-    lvec = position - surf.position
-    r2 = jnp.sum(lvec * lvec, -1)
-    r2 = jnp.maximum(r2, 1e-12)
-    cos = jnp.maximum(jnp.sum(surf.normal * lvec, -1), 0.0) / jnp.sqrt(r2)
+    lx, ly, lz = (position[k] - surf.position[k] for k in range(3))
+    r2 = jnp.maximum(lx * lx + ly * ly + lz * lz, 1e-12)
+    cos = jnp.maximum(_dot3(surf.normal, (lx, ly, lz)), 0.0) * jax.lax.rsqrt(r2)
     val = cos / (r2 * jnp.float32(geom.scale) ** 2)
     if shadows:
-        occ = occluded_toward_point(surf.position, position, geom, surf.tri)
+        occ = occluded_toward_point_soa(surf.position, position, geom, surf.tri)
         val = jnp.where(occ, 0.0, val)
     return jnp.where(surf.valid, val, 0.0)
 
@@ -127,22 +147,25 @@ def sky_visibility(surf: Surface, dirs: Float[Array, "K 3"], geom: Geometry) -> 
     integrates).
     """
     def one(w):
-        cos = jnp.maximum(surf.normal @ w, 0.0)
-        occ = occluded_directional(surf.position, w, geom, surf.tri)
+        cos = jnp.maximum(_dot3(surf.normal, w), 0.0)
+        occ = occluded_directional_soa(surf.position, w, geom, surf.tri)
         return jnp.stack([jnp.where(occ, 0.0, cos), cos])
 
     def body(acc, w):
         return acc + one(w), None
 
-    acc, _ = jax.lax.scan(body, jnp.zeros((2, surf.position.shape[0]), surf.position.dtype), dirs)
+    acc, _ = jax.lax.scan(body, jnp.zeros((2, surf.size), surf.position.dtype), dirs)
     return jnp.where(surf.valid & (acc[1] > 0), acc[0] / jnp.where(acc[1] > 0, acc[1], 1.0), 0.0)
 
 
 def combine(ambient: Float[Array, "3"], sky: Float[Array, " N"],
             sun_rgb: Float[Array, "S 3"], sun_terms: Float[Array, "S N"],
-            point_rgb: Float[Array, "P 3"], point_terms: Float[Array, "P N"]) -> Float[Array, "N 3"]:
-    """RGB irradiance from unit terms: ``I_a sky + sum E_i G_i + sum I_j H_j``, shape (N, 3)."""
-    out = sky[:, None] * ambient[None, :]
-    out = out + jnp.einsum("sn,sc->nc", sun_terms, sun_rgb)
-    out = out + jnp.einsum("pn,pc->nc", point_terms, point_rgb)
+            point_rgb: Float[Array, "P 3"], point_terms: Float[Array, "P N"]) -> Float[Array, "3 N"]:
+    """RGB irradiance from unit terms: ``I_a sky + sum E_i G_i + sum I_j H_j``, shape (3, N)
+    (channels first, like every per-frame array)."""
+    out = ambient[:, None] * sky[None, :]
+    for i in range(sun_terms.shape[0]):  # few lights: unrolled multiply-adds fuse into one pass
+        out = out + sun_rgb[i][:, None] * sun_terms[i][None, :]
+    for j in range(point_terms.shape[0]):
+        out = out + point_rgb[j][:, None] * point_terms[j][None, :]
     return out

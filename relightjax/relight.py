@@ -43,14 +43,15 @@ DELTA_REL = 1e-3
 class Relighter(eqx.Module):
     """Holds everything a frame does not change; ``relighter(lighting)`` relights the photo.
 
-    All arrays are flattened over the ``N = H * W`` pixels: ``albedo (N, 3)`` the estimate of
-    albedo/pi, ``photo (N, 3)``, ``irradiance_o (N, 3)``, ``reliable (N,)``, ``sky (N,)``,
-    ``delta (3,)``; original lights' parameters and unit terms ``(S0, N)``, ``(P0, N)``.
+    All arrays are flattened over the ``N = H * W`` pixels, channels first (the layout XLA:CPU
+    vectorises best): ``albedo (3, N)`` the estimate of albedo/pi, ``photo (3, N)``,
+    ``irradiance_o (3, N)``, ``reliable (N,)``, ``sky (N,)``, ``delta (3,)``; original lights'
+    parameters and unit terms ``(S0, N)``, ``(P0, N)``.
     """
 
-    albedo: Float[Array, "N 3"]
-    photo: Float[Array, "N 3"]
-    irradiance_o: Float[Array, "N 3"]
+    albedo: Float[Array, "3 N"]
+    photo: Float[Array, "3 N"]
+    irradiance_o: Float[Array, "3 N"]
     reliable: Bool[Array, " N"]
     surf: Surface
     sky: Float[Array, " N"]
@@ -115,7 +116,7 @@ class Relighter(eqx.Module):
         clip_px = valid & clipped & finite
         A[clip_px] = np.maximum(Lf[clip_px] / np.maximum(Io[clip_px], RELIABLE_REL * med), fallback[clip_px])
         return Relighter(
-            albedo=jnp.asarray(A), photo=jnp.asarray(Lf), irradiance_o=jnp.asarray(Io),
+            albedo=jnp.asarray(A.T), photo=jnp.asarray(Lf.T), irradiance_o=jnp.asarray(Io.T),
             reliable=jnp.asarray(reliable), surf=surf, sky=jnp.asarray(sky, jnp.float32),
             delta=jnp.asarray(DELTA_REL * med),
             sun_direction_o=lo.sun_direction, sun_diameter_o=lo.sun_angular_diameter_deg,
@@ -127,8 +128,8 @@ class Relighter(eqx.Module):
         ``irradiance (H, W, 3)`` (``I_r``), ``ratio (H, W, 3)`` and ``reliable (H, W)``."""
         return _relight(self, lighting, return_aux)
 
-    def irradiance(self, lighting: Lighting) -> Float[Array, "N 3"]:
-        """``I_r`` at every pixel (flattened), reusing the cached terms of unchanged lights."""
+    def irradiance(self, lighting: Lighting) -> Float[Array, "3 N"]:
+        """``I_r`` at every pixel, ``(3, N)``, reusing the cached terms of unchanged lights."""
         s = self.surf
 
         def sun(d, a):
@@ -146,22 +147,25 @@ class Relighter(eqx.Module):
             k = jnp.argmax(same)
             return jax.lax.cond(jnp.any(same), lambda: self.point_terms_o[k], lambda: point_term(s, pi, self.geom))
 
-        N = s.position.shape[0]
-        st = (jax.vmap(sun)(lighting.sun_direction, lighting.sun_angular_diameter_deg)
-              if lighting.num_suns else jnp.zeros((0, N), jnp.float32))
-        pt = jax.vmap(point)(lighting.point_position) if lighting.num_points else jnp.zeros((0, N), jnp.float32)
+        N = s.size
+        # a static loop over the (few) lights: outside vmap each lax.cond really skips the
+        # shadow test of a light that matches a baked one
+        st = [sun(lighting.sun_direction[i], lighting.sun_angular_diameter_deg[i]) for i in range(lighting.num_suns)]
+        pt = [point(lighting.point_position[j]) for j in range(lighting.num_points)]
+        st = jnp.stack(st) if st else jnp.zeros((0, N), jnp.float32)
+        pt = jnp.stack(pt) if pt else jnp.zeros((0, N), jnp.float32)
         return combine(lighting.ambient, self.sky, lighting.sun_irradiance, st, lighting.point_intensity, pt)
 
 
 @eqx.filter_jit
 def _relight(r: Relighter, lighting: Lighting, return_aux: bool):
     H, W = r.shape
+    img = lambda x: jnp.moveaxis(x.reshape(3, H, W), 0, -1)  # (3, N) -> (H, W, 3), fused
     Ir = r.irradiance(lighting)
-    relit = jnp.where(r.surf.valid[:, None], r.albedo * Ir, r.photo)
+    relit = jnp.where(r.surf.valid[None, :], r.albedo * Ir, r.photo)
     if not return_aux:
-        return relit.reshape(H, W, 3)
-    ratio = (Ir + r.delta) / (r.irradiance_o + r.delta)
-    ratio = jnp.where(r.surf.valid[:, None], ratio, 1.0)
-    aux = {"irradiance": Ir.reshape(H, W, 3), "ratio": ratio.reshape(H, W, 3),
-           "reliable": r.reliable.reshape(H, W)}
-    return relit.reshape(H, W, 3), aux
+        return img(relit)
+    d = r.delta[:, None]
+    ratio = jnp.where(r.surf.valid[None, :], (Ir + d) / (r.irradiance_o + d), 1.0)
+    aux = {"irradiance": img(Ir), "ratio": img(ratio), "reliable": r.reliable.reshape(H, W)}
+    return img(relit), aux

@@ -40,12 +40,18 @@ OFFSET_ULPS = 64.0
 
 
 def offset_points(points: Float[Array, "N 3"], normals: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
-    """Move ray origins off their surface along the (light-side) geometric normal.
+    """Move ray origins ``(N, 3)`` (or ``(3, N)`` with ``axis=0`` data, see
+    :func:`offset_points_soa`) off their surface along the (light-side) geometric normal.
 
     The offset scales with the scene (internal coordinates have bounding radius 1) and with the
     float32 spacing at the point's magnitude, never a fixed world-space epsilon.
     """
-    mag = jnp.max(jnp.abs(points), axis=-1, keepdims=True)
+    return offset_points_soa(points.T, normals.T).T
+
+
+def offset_points_soa(points: Float[Array, "3 N"], normals: Float[Array, "3 N"]) -> Float[Array, "3 N"]:
+    """:func:`offset_points` on ``(3, N)`` coordinates."""
+    mag = jnp.max(jnp.abs(points), axis=0, keepdims=True)
     eps = OFFSET_REL + OFFSET_ULPS * jnp.finfo(points.dtype).eps * mag
     return points + eps * normals
 
@@ -101,6 +107,17 @@ def occluded_directional(
     geom: Geometry,
     ignore_tri: Int[Array, " N"] | None = None,
 ) -> Bool[Array, " N"]:
+    """True where the ray from ``points`` toward ``direction`` (unit, internal frame) hits a
+    triangle; see :func:`occluded_directional_soa` (the same on ``(3, N)`` coordinates)."""
+    return occluded_directional_soa(points.T, direction, geom, ignore_tri)
+
+
+def occluded_directional_soa(
+    points: Float[Array, "3 N"],
+    direction: Float[Array, "3"],
+    geom: Geometry,
+    ignore_tri: Int[Array, " N"] | None = None,
+) -> Bool[Array, " N"]:
     """True where the ray from ``points`` toward ``direction`` (unit, internal frame) hits a triangle.
 
     Works in light space: each triangle and point is projected orthographically onto the plane
@@ -133,8 +150,9 @@ def occluded_directional(
     nx, ny, nz = (geom.normal[:, k] * sd for k in range(3))
     w = geom.plane * sd
 
-    qx, qy = dot(points, e1), dot(points, e2)
-    px, py, pz = points[:, 0], points[:, 1], points[:, 2]
+    px, py, pz = points[0], points[1], points[2]
+    qx = px * e1[0] + py * e1[1] + pz * e1[2]
+    qy = px * e2[0] + py * e2[1] + pz * e2[2]
     ign = ignore_tri
 
     def hit(c, i):
@@ -148,7 +166,7 @@ def occluded_directional(
 
     coeffs = (Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca, nx, ny, nz, w)
     never = (-1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
-    return _reduce_over_triangles(coeffs, hit, points.shape[0], never)
+    return _reduce_over_triangles(coeffs, hit, points.shape[1], never)
 
 
 def _cone_coeffs(geom: Geometry, apex: Float[Array, "3"]):
@@ -171,6 +189,17 @@ def occluded_toward_point(
     geom: Geometry,
     ignore_tri: Int[Array, " N"] | None = None,
 ) -> Bool[Array, " N"]:
+    """True where the open segment from ``light`` to each point crosses a triangle; see
+    :func:`occluded_toward_point_soa` (the same on ``(3, N)`` coordinates)."""
+    return occluded_toward_point_soa(points.T, light, geom, ignore_tri)
+
+
+def occluded_toward_point_soa(
+    points: Float[Array, "3 N"],
+    light: Float[Array, "3"],
+    geom: Geometry,
+    ignore_tri: Int[Array, " N"] | None = None,
+) -> Bool[Array, " N"]:
     """True where the open segment from ``light`` to each point crosses a triangle.
 
     The edge normals of every triangle as seen from the light are computed once; a point ``p``
@@ -182,9 +211,8 @@ def occluded_toward_point(
     sg = jnp.where(ok & (sl != 0), -jnp.sign(sl), 0.0).astype(light.dtype)
     nx, ny, nz = (geom.normal[:, k] * sg for k in range(3))
     w = geom.plane * sg
-    D = points - light
-    Dx, Dy, Dz = D[:, 0], D[:, 1], D[:, 2]
-    px, py, pz = points[:, 0], points[:, 1], points[:, 2]
+    px, py, pz = points[0], points[1], points[2]
+    Dx, Dy, Dz = px - light[0], py - light[1], pz - light[2]
     ign = ignore_tri
 
     def hit(c, i):
@@ -197,7 +225,7 @@ def occluded_toward_point(
 
     coeffs = (*nab.T, *nbc.T, *nca.T, nx, ny, nz, w)
     never = (0,) * 9 + (0.0, 0.0, 0.0, 1.0)
-    return _reduce_over_triangles(coeffs, hit, points.shape[0], never)
+    return _reduce_over_triangles(coeffs, hit, points.shape[1], never)
 
 
 def any_hit(

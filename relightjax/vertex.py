@@ -32,7 +32,6 @@ from .irradiance import Surface
 from .lights import Lighting
 from .raster import GBuffer
 from .relight import Relighter, _relight
-from .shadow import offset_points
 
 _LUM = np.array([0.2126, 0.7152, 0.0722], np.float32)
 
@@ -43,9 +42,7 @@ def _samples(geom: Geometry, cam_internal, tri, bary):
     p = bary[:, :1] * v0 + bary[:, 1:2] * v1 + bary[:, 2:3] * v2
     n = np.asarray(geom.normal)[tri]
     n = np.where(np.sum(n * (cam_internal - p), -1, keepdims=True) < 0, -n, n)
-    pj, nj = jnp.asarray(p, jnp.float32), jnp.asarray(n, jnp.float32)
-    return Surface(position=offset_points(pj, nj), normal=nj, tri=jnp.asarray(tri, jnp.int32),
-                   valid=jnp.ones(len(tri), bool))
+    return Surface.from_points(p, n, tri)
 
 
 class VertexRelighter(eqx.Module):

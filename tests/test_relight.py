@@ -140,7 +140,7 @@ def test_gradients_of_relit_image_are_finite_and_exact(world):
         ga, ge, gd = jax.grad(total, argnums=(0, 1, 2))(amb, e, d)
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in (ga, ge, gd))
     # the image is linear in the light's RGB: the gradient is the sum of A * unit term
-    A = np.asarray(r.albedo)
+    A = np.asarray(r.albedo).T
     valid = np.asarray(r.surf.valid)
     np.testing.assert_allclose(np.asarray(ga), (A * np.asarray(r.sky)[:, None])[valid].sum(0), rtol=1e-4)
     # hard visibility is piecewise constant in the direction: the gradient is the shading
@@ -149,9 +149,9 @@ def test_gradients_of_relit_image_are_finite_and_exact(world):
     lt = Lighting(ambient=amb, sun_direction=d[None], sun_irradiance=e[None],
                   sun_angular_diameter_deg=jnp.zeros(1), point_position=jnp.zeros((0, 3)),
                   point_intensity=jnp.zeros((0, 3)))
-    Ir = np.asarray(r.irradiance(lt))
+    Ir = np.asarray(r.irradiance(lt)).T
     lit = valid & ((Ir - np.asarray(amb)[None] * np.asarray(r.sky)[:, None])[:, 0] > 1e-6)
-    n = np.asarray(r.surf.normal)
+    n = np.asarray(r.surf.normal).T
     expected = ((A[lit] * np.asarray(e)[None]).sum(1)[:, None] * n[lit]).sum(0)
     np.testing.assert_allclose(np.asarray(gd), expected, rtol=1e-3, atol=1e-3 * np.abs(expected).max())
 

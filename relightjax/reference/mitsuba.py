@@ -106,6 +106,17 @@ class SceneDescription:
     calibration: dict | None = None
 
 
+def sun(direction, irradiance, angular_diameter_deg: float = 0.53) -> dict:
+    """A SCENE_FORMAT sun light dict (``direction`` from the scene toward the sun)."""
+    return {"type": "sun", "direction": list(direction), "irradiance": list(irradiance),
+            "angular_diameter_deg": float(angular_diameter_deg)}
+
+
+def point(position, intensity) -> dict:
+    """A SCENE_FORMAT point light dict (radiant ``intensity``)."""
+    return {"type": "point", "position": list(position), "intensity": list(intensity)}
+
+
 # ----------------------------------------------------------------------------------------------
 # Variant selection
 # ----------------------------------------------------------------------------------------------
@@ -375,6 +386,7 @@ def write_png_srgb(path, img) -> None:
     u8 = np.ascontiguousarray(np.round(enc * 255).astype(np.uint8))
     out = oiio.ImageOutput.create(os.fspath(path))
     spec = oiio.ImageSpec(u8.shape[1], u8.shape[0], 3, "uint8")
+    spec.attribute("png:compressionLevel", 9)
     if out is None or not out.open(os.fspath(path), spec) or not out.write_image(u8) or not out.close():
         raise OSError(f"could not write {path}: {oiio.geterror()}")
 

@@ -1,4 +1,4 @@
-"""Small flat-shaded meshes with UVs for building reference scenes (quads, triangles, boxes).
+"""Small flat-shaded meshes with UVs and albedo textures for building reference scenes.
 
 Every builder returns a ``trimesh.Trimesh`` made with ``process=False`` (vertices are not merged,
 so each face keeps its own UVs) whose winding gives the outward / front normal by the right-hand
@@ -77,3 +77,32 @@ def concatenate(meshes) -> trimesh.Trimesh:
         UV.append(np.asarray(m.visual.uv))
         n += len(m.vertices)
     return _mesh(np.concatenate(V), np.concatenate(F), np.concatenate(UV))
+
+
+def calibration_card(x: float, y: float, size: float = 0.3, lift: float = 0.003,
+                     tilt_normal=(-0.5, -0.5, 0.7)) -> trimesh.Trimesh:
+    """A white calibration object standing on the ground plane ``z = 0`` near ``(x, y)``, one mesh:
+    a horizontal square (normal +z, ``lift`` above the ground so it does not coincide with it),
+    a vertical square on its far edge facing -y, and a triangle to its +x side whose front normal
+    is ``tilt_normal`` (so the three pieces see a light from different angles, as in the paper's
+    section 5)."""
+    flat = rect([x, y, lift], [1, 0, 0], [0, 1, 0], size, size)
+    upright = rect([x, y + size / 2, lift + size / 2], [1, 0, 0], [0, 0, 1], size, size)
+    n = np.asarray(tilt_normal, np.float64)
+    n /= np.linalg.norm(n)
+    nh = np.array([n[0], n[1], 0.0]) / np.hypot(n[0], n[1])
+    b = np.array([-nh[1], nh[0], 0.0])  # base edge, on the ground
+    w = np.cross(n, b)  # up the triangle; (p1 - p0) x (p2 - p0) = n by construction
+    c = np.array([x + 0.75 * size + 0.1, y, lift])
+    tri = triangle(c - 0.6 * size * b, c + 0.6 * size * b, c + 1.1 * size * w)
+    return concatenate([flat, upright, tri])
+
+
+def albedo_texture(gray, tint, contrast: float = 0.5) -> np.ndarray:
+    """Linear RGB albedo texture ``H W 3`` float32 from an 8-bit sRGB grey image ``H W``: ``tint``
+    times a pattern of mean 1 whose deviations are scaled by ``contrast``."""
+    import colour
+
+    g = colour.cctf_decoding(np.asarray(gray, np.float64) / 255.0, function="sRGB")
+    g = 1.0 + contrast * (g / g.mean() - 1.0)
+    return (np.clip(g, 0.05, None)[..., None] * np.asarray(tint, np.float64)).astype(np.float32)
