@@ -1,0 +1,130 @@
+"""The Mitsuba reference-bundle renderer: files, camera conversion and irradiance units.
+
+Runs on ``scalar_rgb`` (no LLVM needed) at 64x48; skipped when mitsuba is not installed.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+mi = pytest.importorskip("mitsuba")
+oiio = pytest.importorskip("OpenImageIO")
+
+from relightjax.reference import mitsuba as rm  # noqa: E402
+from relightjax.reference import shapes  # noqa: E402
+
+VARIANT = "scalar_rgb"
+SPP = 16
+SUN = rm.sun([0.3, -0.4, 0.8], [3.0, 2.5, 2.0], angular_diameter_deg=0.53)
+LAMP = rm.point([1.5, -1.0, 1.2], [2.0, 2.0, 2.0])
+BOX_CENTRE = np.array([0.0, 0.0])
+
+
+def _scene() -> rm.SceneDescription:
+    parts = [
+        rm.Part("ground", shapes.rect([0, 0, 0], [1, 0, 0], [0, 1, 0], 20.0, 20.0), (0.5, 0.5, 0.5)),
+        rm.Part("box", shapes.box([*BOX_CENTRE, 0.25], [0.5, 0.5, 0.5]), (0.3, 0.3, 0.3)),
+        rm.Part("card", shapes.calibration_card(1.0, -0.5, size=0.2), (0.8, 0.8, 0.8)),
+    ]
+    # non-square image and an off-centre principal point (the usual place for a half-pixel slip)
+    cam = rm.LookAtCamera((0.5, -5.0, 3.0), (0.0, 0.5, 0.0), (0, 0, 1), 60.0, 64, 48, (0.05, -0.08))
+    return rm.SceneDescription(parts, cam, {"ambient": [0.6, 0.7, 0.9], "lights": [SUN]},
+                               {"lamp": {"ambient": [0.05, 0.05, 0.05], "lights": [LAMP]}},
+                               calibration={"parts": ["card"], "albedo": [0.8, 0.8, 0.8]})
+
+
+def _read(path) -> np.ndarray:
+    buf = oiio.ImageBuf(str(path))
+    assert buf.spec().nchannels == 3 and buf.spec().format == oiio.FLOAT, path
+    return buf.get_pixels(oiio.FLOAT)
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bundle")
+    desc = _scene()
+    info = rm.write_bundle(desc, out, spp=SPP, variant=VARIANT, log=None)
+    pos, hit = rm.render_positions(desc, variant=VARIANT)
+    # open ground: the upper hemisphere is free (box and card subtend < 0.1% of the cosine-weighted
+    # sky from here), away from the ground's far edge where pixels are part ground, part sky
+    far = (hit & (np.abs(pos[..., 2]) < 1e-4) & (np.abs(pos[..., :2]).max(-1) < 7.0)
+           & (np.linalg.norm(pos[..., :2] - BOX_CENTRE, axis=-1) > 2.5)
+           & (np.linalg.norm(pos[..., :2] - [1.0, -0.5], axis=-1) > 2.5))
+    assert far.sum() > 300
+    return out, desc, info, pos, far
+
+
+def test_bundle_files(bundle):
+    out, desc, info, _, _ = bundle
+    for f in ["scene.yaml", "scene.glb", "photo.exr", "photo.png", "reference.json", "targets/lamp.yaml",
+              "gt/lamp.exr", "white/direct_original.exr", "white/direct_lamp.exr", "white/sky.exr"]:
+        assert (out / f).is_file(), f
+    scene = yaml.safe_load((out / "scene.yaml").read_text())
+    assert set(scene) == {"mesh", "image", "camera", "lighting", "calibration"}
+    assert scene["calibration"] == {"parts": ["card"], "albedo": [0.8, 0.8, 0.8]}
+    np.testing.assert_allclose(scene["camera"]["K"], desc.camera.K())
+    np.testing.assert_allclose(scene["camera"]["world_to_camera"], desc.camera.world_to_camera())
+    assert yaml.safe_load((out / "targets/lamp.yaml").read_text())["lights"][0]["type"] == "point"
+    assert _read(out / "photo.exr").shape == (48, 64, 3)
+    assert json.loads((out / "reference.json").read_text())["targets"] == ["lamp"]
+    rm.check_glb(out / "scene.glb", desc.parts)  # names, vertices (node transforms baked), faces
+
+
+def test_verify_camera():
+    d = rm.verify_camera(_scene(), variant=VARIANT, details=True)
+    # 1 spp: one uniform point per pixel, so a right camera gives a median of sqrt(1/(2 pi)) = 0.40
+    # px and a mean offset of 0 +- 0.29/sqrt(pixels); a half-pixel slip gives >= 0.5 px offset
+    assert d["median_px"] < 0.5
+    assert np.all(np.abs(d["mean_offset_px"]) < 0.05)
+
+
+def test_sky_visibility_is_one_on_open_ground(bundle):
+    out, _, _, _, far = bundle
+    sky = _read(out / "white/sky.exr")[far]
+    # worst-case estimator (uniform-sphere emitter sampling alone, 4 max(cos, 0) at radiance 1/pi)
+    # has std sqrt(16/6 - 1) = 1.29 per sample; MIS with cosine BSDF samples only lowers it
+    tol = 4 * 1.29 / np.sqrt(SPP * far.sum())
+    assert abs(sky.mean() - 1.0) < tol, (sky.mean(), tol)
+
+
+def test_sun_disc_irradiance_is_e_cos_theta(bundle):
+    out, _, _, _, far = bundle
+    direct = _read(out / "white/direct_original.exr")[far]
+    d = np.asarray(SUN["direction"]) / np.linalg.norm(SUN["direction"])
+    expected = np.asarray(SUN["irradiance"]) * d[2]
+    # the disc is sampled by cone sampling (almost no noise); float32 quantises its solid angle
+    # (1 - cos(half angle) = 1.07e-5), a bias measured at +0.3%
+    np.testing.assert_allclose(direct, np.broadcast_to(expected, direct.shape), rtol=0.02)
+
+
+def test_point_light_irradiance(bundle):
+    out, _, _, pos, far = bundle
+    direct = _read(out / "white/direct_lamp.exr")[far]
+    r = np.asarray(LAMP["position"]) - pos[far]
+    dist = np.linalg.norm(r, axis=-1, keepdims=True)
+    expected = np.asarray(LAMP["intensity"]) * (r[:, 2:] / dist) / dist**2
+    # a pixel averages the irradiance over its footprint while ``pos`` is one random point of it
+    # (1 spp): per pixel the two differ by up to ~10% on grazing far pixels, on average by nothing
+    ratio = direct / expected
+    assert abs(ratio.mean() - 1.0) < 0.01, ratio.mean()
+    assert np.median(np.abs(ratio - 1.0)) < 0.03
+
+
+def test_texture_orientation():
+    """trimesh UVs (v = 0 at a texture's bottom row) land where trimesh/glTF put them."""
+    tex = np.full((8, 8, 3), 0.2, np.float32)
+    tex[:4] = 0.9  # top half of the image <-> v > 0.5 <-> +y on this quad
+    parts = [rm.Part("ground", shapes.rect([0, 0, 0], [1, 0, 0], [0, 1, 0], 4.0, 4.0, tile=4.0), tex)]
+    cam = rm.LookAtCamera((0, 0, 6), (0, 0, 0), (0, 1, 0), 30.0, 32, 24)
+    desc = rm.SceneDescription(parts, cam, {"ambient": [1.0, 1.0, 1.0], "lights": []})
+    img = rm.render(desc, desc.original, spp=4, integrator="direct", variant=VARIANT)
+    pos, hit = rm.render_positions(desc, variant=VARIANT)
+    # bilinear lookup blends texels within half a texel (0.25 m) of the seam and of the wrapped edges
+    top = hit & (pos[..., 1] > 0.3) & (pos[..., 1] < 1.7)
+    bottom = hit & (pos[..., 1] < -0.3) & (pos[..., 1] > -1.7)
+    np.testing.assert_allclose(img[top].mean() * np.pi, 0.9, rtol=0.05)
+    np.testing.assert_allclose(img[bottom].mean() * np.pi, 0.2, rtol=0.05)
