@@ -102,16 +102,20 @@ def test_sun_disc_irradiance_is_e_cos_theta(bundle):
 
 
 def test_point_light_irradiance(bundle):
-    out, _, _, pos, far = bundle
+    out, desc, _, _, far = bundle
     direct = _read(out / "white/direct_lamp.exr")[far]
-    r = np.asarray(LAMP["position"]) - pos[far]
-    dist = np.linalg.norm(r, axis=-1, keepdims=True)
-    expected = np.asarray(LAMP["intensity"]) * (r[:, 2:] / dist) / dist**2
-    # a pixel averages the irradiance over its footprint while ``pos`` is one random point of it
-    # (1 spp): per pixel the two differ by up to ~10% on grazing far pixels, on average by nothing
+    # a pixel averages the irradiance over its footprint: average the closed form over 16 random
+    # points of each pixel too (no occluder near these pixels, so I cos / r^2 holds at each point)
+    expected = 0.0
+    for seed in range(16):
+        pos = rm.render_positions(desc, seed=seed, variant=VARIANT)[0][far]
+        r = np.asarray(LAMP["position"]) - pos
+        dist = np.linalg.norm(r, axis=-1, keepdims=True)
+        expected = expected + np.asarray(LAMP["intensity"]) * (r[:, 2:] / dist) / dist**2 / 16
     ratio = direct / expected
-    assert abs(ratio.mean() - 1.0) < 0.01, ratio.mean()
-    assert np.median(np.abs(ratio - 1.0)) < 0.03
+    assert abs(ratio.mean() - 1.0) < 0.005, ratio.mean()
+    # per pixel, 16 footprint samples on each side: a few % on grazing far pixels
+    assert np.percentile(np.abs(ratio - 1.0), 99) < 0.04
 
 
 def test_texture_orientation():

@@ -319,11 +319,11 @@ def render(desc: SceneDescription, lighting: dict, *, spp: int = 64, integrator:
     return np.array(img, np.float32)[..., :3]
 
 
-def render_positions(desc: SceneDescription, *, spp: int = 1, variant: str | None = None):
+def render_positions(desc: SceneDescription, *, spp: int = 1, seed: int = 0, variant: str | None = None):
     """World position of the surface seen at each pixel (Mitsuba's ``aov`` integrator).
 
     Returns ``(position (H, W, 3) float32, hit (H, W) bool)``; at 1 spp each pixel's position is
-    one random point of its square (box filter)."""
+    one random point of its square (box filter), another one for each ``seed``."""
     import mitsuba as mi
 
     pick_variant(variant)
@@ -331,7 +331,7 @@ def render_positions(desc: SceneDescription, *, spp: int = 1, variant: str | Non
              "sensor": _sensor(desc.camera, spp, sampler="independent")}
     for i, part in enumerate(desc.parts):
         scene[f"part{i}"] = _mesh(part, white=True)
-    img = np.array(mi.render(mi.load_dict(scene), spp=int(spp)), np.float32)
+    img = np.array(mi.render(mi.load_dict(scene), spp=int(spp), seed=int(seed)), np.float32)
     return img[..., 1:4], img[..., 0] > 0
 
 
