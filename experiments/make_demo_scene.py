@@ -67,10 +67,8 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
 
     desc = demo_scene(args.width, args.height)
-    cam_check = rm.verify_camera(desc, variant=args.variant, details=True)
+    cam_check = rm.verify_camera(desc, variant=args.variant, details=True, check=True)
     print("verify_camera:", cam_check)
-    if cam_check["median_px"] >= 0.5:
-        raise SystemExit(f"camera conversion is off: median reprojection error {cam_check['median_px']:.3f} px")
     info = rm.write_bundle(desc, args.out, spp=args.spp, max_depth=args.max_depth, seed=args.seed,
                            white_renders=False, gt_half=True, photo_half=True, variant=args.variant,
                            extra={"verify_camera": cam_check, "command": " ".join(sys.argv)})

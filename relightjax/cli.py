@@ -70,8 +70,9 @@ def cmd_demo(args) -> int:
 def _add_bake_args(p):
     p.add_argument("--sun-samples", type=int, default=64,
                    help="sun-disc samples for the soft shadows of the bake (default 64)")
-    p.add_argument("--sky-samples", type=int, default=64,
-                   help="sky directions for sky occlusion in the bake and the frames (0 = constant ambient)")
+    p.add_argument("--sky-samples", type=int, default=0,
+                   help="sky directions for sky occlusion of the ambient term (default 0: the paper's "
+                        "constant ambient, which measured better on interreflecting scenes: docs/validation.md)")
     p.add_argument("--seed", type=int, default=0, help="Monte Carlo seed of the bake")
 
 

@@ -49,7 +49,7 @@ def bundle(tmp_path_factory):
     desc = _scene()
     info = rm.write_bundle(desc, out, spp=SPP, variant=VARIANT, log=None)
     pos, hit = rm.render_positions(desc, variant=VARIANT)
-    # open ground: the upper hemisphere is free (box and card subtend < 0.1% of the cosine-weighted
+    # open ground: the upper hemisphere is free (box and card take < 0.3% of the cosine-weighted
     # sky from here), away from the ground's far edge where pixels are part ground, part sky
     far = (hit & (np.abs(pos[..., 2]) < 1e-4) & (np.abs(pos[..., :2]).max(-1) < 7.0)
            & (np.linalg.norm(pos[..., :2] - BOX_CENTRE, axis=-1) > 2.5)
@@ -74,12 +74,32 @@ def test_bundle_files(bundle):
     rm.check_glb(out / "scene.glb", desc.parts)  # names, vertices (node transforms baked), faces
 
 
+def test_bundle_loads_with_the_scene_loader(bundle):
+    """The bundle follows SCENE_FORMAT as the project reads it (strict keys, parts, camera, photo)."""
+    from relightjax.scene import load_lighting, load_scene
+
+    out, desc, _, _, _ = bundle
+    scene = load_scene(out / "scene.yaml")
+    assert sorted(scene.mesh.part_names) == sorted(p.name for p in desc.parts)
+    np.testing.assert_allclose(scene.photo, _read(out / "photo.exr"))
+    np.testing.assert_allclose(scene.camera.K, desc.camera.K())
+    assert load_lighting(out / "targets/lamp.yaml").num_points == 1
+
+
 def test_verify_camera():
     d = rm.verify_camera(_scene(), variant=VARIANT, details=True)
     # 1 spp: one uniform point per pixel, so a right camera gives a median of sqrt(1/(2 pi)) = 0.40
-    # px and a mean offset of 0 +- 0.29/sqrt(pixels); a half-pixel slip gives >= 0.5 px offset
+    # px and a mean offset of 0 +- 0.29/sqrt(pixels) (0.006 px here); a 0.3 px slip of the
+    # principal point still has a median < 0.5 px but an offset of 0.3 px
     assert d["median_px"] < 0.5
     assert np.all(np.abs(d["mean_offset_px"]) < 0.05)
+
+
+def test_verify_camera_catches_a_principal_point_slip(monkeypatch):
+    K = rm.LookAtCamera.K
+    monkeypatch.setattr(rm.LookAtCamera, "K", lambda self: K(self) + [[0, 0, 0.3], [0, 0, 0], [0, 0, 0]])
+    with pytest.raises(AssertionError, match="does not match"):
+        rm.verify_camera(_scene(), variant=VARIANT, check=True)
 
 
 def test_sky_visibility_is_one_on_open_ground(bundle):
@@ -104,17 +124,17 @@ def test_sun_disc_irradiance_is_e_cos_theta(bundle):
 def test_point_light_irradiance(bundle):
     out, desc, _, _, far = bundle
     direct = _read(out / "white/direct_lamp.exr")[far]
-    # a pixel averages the irradiance over its footprint: average the closed form over 16 random
+    # a pixel averages the irradiance over its footprint: average the closed form over 64 random
     # points of each pixel too (no occluder near these pixels, so I cos / r^2 holds at each point)
     expected = 0.0
-    for seed in range(16):
+    for seed in range(64):
         pos = rm.render_positions(desc, seed=seed, variant=VARIANT)[0][far]
         r = np.asarray(LAMP["position"]) - pos
         dist = np.linalg.norm(r, axis=-1, keepdims=True)
-        expected = expected + np.asarray(LAMP["intensity"]) * (r[:, 2:] / dist) / dist**2 / 16
+        expected = expected + np.asarray(LAMP["intensity"]) * (r[:, 2:] / dist) / dist**2 / 64
     ratio = direct / expected
     assert abs(ratio.mean() - 1.0) < 0.005, ratio.mean()
-    # per pixel, 16 footprint samples on each side: a few % on grazing far pixels
+    # per pixel the render's own 16 footprint samples leave up to ~3% on grazing far pixels
     assert np.percentile(np.abs(ratio - 1.0), 99) < 0.04
 
 

@@ -44,7 +44,6 @@ import yaml
 
 from ..errors import SceneError
 
-_VARIANTS = ("llvm_ad_rgb", "scalar_rgb")
 _SUN_DISTANCE_FACTOR = 1000.0  # sun sphere distance / scene size: parallax 1e-3 rad over the scene
 
 
@@ -336,12 +335,17 @@ def render_positions(desc: SceneDescription, *, spp: int = 1, seed: int = 0, var
 
 
 def verify_camera(desc: SceneDescription, *, spp: int = 1, variant: str | None = None,
-                  details: bool = False):
+                  details: bool = False, check: bool = False):
     """Median distance (pixels) from each pixel centre to the OpenCV projection
     (``cv2.projectPoints`` with :meth:`LookAtCamera.K` and ``world_to_camera``) of the world point
-    Mitsuba sees there. At 1 spp the point is random within the pixel, so a correct camera gives
-    about 0.38 px (the median distance of a uniform point of a unit square to its centre) and a
-    mean signed offset of ~0; ``details=True`` returns a dict with both and the 99th percentile."""
+    Mitsuba sees there (:func:`render_positions`).
+
+    At 1 spp that point is uniform within the pixel, so a right camera gives a median of
+    ``sqrt(1 / (2 pi)) = 0.40`` px and a mean signed offset of 0 (+- 0.29 / sqrt(pixels)). The
+    median alone is a weak test (a 0.3 px slip still gives 0.45 px); the offset is the sharp one.
+    ``details=True`` returns a dict (median, 99th percentile, mean offset ``[dx, dy]``, pixels);
+    ``check=True`` raises ``AssertionError`` unless the median is < 0.5 px and both offsets < 0.05 px.
+    """
     import cv2
 
     pos, hit = render_positions(desc, spp=spp, variant=variant)
@@ -352,11 +356,11 @@ def verify_camera(desc: SceneDescription, *, spp: int = 1, variant: str | None =
     yy, xx = np.nonzero(hit)
     d = proj - np.stack([xx, yy], 1)
     err = np.linalg.norm(d, axis=1)
-    median = float(np.median(err))
-    if not details:
-        return median
-    return {"median_px": median, "p99_px": float(np.percentile(err, 99)),
-            "mean_offset_px": [float(x) for x in d.mean(0)], "pixels": int(hit.sum()), "spp": spp}
+    out = {"median_px": float(np.median(err)), "p99_px": float(np.percentile(err, 99)),
+           "mean_offset_px": [float(x) for x in d.mean(0)], "pixels": int(hit.sum()), "spp": spp}
+    if check and not (out["median_px"] < 0.5 and max(map(abs, out["mean_offset_px"])) < 0.05):
+        raise AssertionError(f"the OpenCV camera does not match Mitsuba's: {out}")
+    return out if details else out["median_px"]
 
 
 # ----------------------------------------------------------------------------------------------
