@@ -384,13 +384,13 @@ def test_shadow_image_is_scale_free_and_has_no_acne():
 # ---------------------------------------------------------------------------------------------
 
 def degenerate_triangles(count: int):
-    """Zero-area triangles spread over the unit square at heights 0.3..0.7: a repeated vertex,
+    """Zero-area triangles spread over [-0.9, 0.9]^2 at heights 0.3..0.7: a repeated vertex,
     all three corners equal, and three collinear corners along x (exactly collinear after the
     cast: the corners share y and z)."""
     rng = np.random.default_rng(5)
     V, F = [], []
     for i in range(count):
-        c = np.array([rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(0.3, 0.7)])
+        c = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(0.3, 0.7)])
         kind = i % 3
         if kind == 0:
             tri = [c, c, c + [0.3, 0.2, 0.0]]
@@ -417,17 +417,22 @@ def test_degenerate_triangles_never_occlude(n):
     N = len(targets)
     s = (np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0])).astype(np.float32)
     origins = (targets - 0.2 * s).astype(np.float32)
-    assert np.all(origins[:, 2] > geom.to_internal([[0, 0, 0]])[0, 2])  # above the ground
+    assert np.all(geom.to_world(origins)[:, 2] > 0.1)  # above the ground
+    # toward a light above: segments through the targets, ending 10 % beyond them, still above
+    # the ground (targets at heights >= 0.3, the light at 2)
+    light = geom.to_internal([0.0, 0.0, 2.0])
+    towards = (light + np.float32(1.1) * (targets - light)).astype(np.float32)
+    assert np.all(geom.to_world(towards)[:, 2] > 0.1)
     geom = frame_free(geom)  # (shares the grid tests' compiled code)
     hit = np.asarray(_any_hit(jnp.asarray(origins), jnp.asarray(np.broadcast_to(s, (N, 3))),
                               jnp.full(N, jnp.inf, jnp.float32), geom))
     assert hit.dtype == bool and not hit.any()
     assert not np.asarray(_directional(jnp.asarray(origins), jnp.asarray(s), geom)).any()
-    # toward a light above: the segments end beyond the targets, but above the ground
-    light = (targets[0] + 0.5 * s).astype(np.float32)
-    towards = (light + 1.5 * (targets - light)).astype(np.float32)
-    towards[:, 2] = np.maximum(towards[:, 2], 0.05)
     assert not np.asarray(_toward(jnp.asarray(towards), jnp.asarray(light), geom)).any()
+    # and the same rays do see real triangles: the ground, aimed at from above
+    down = np.asarray(_any_hit(jnp.asarray(origins), jnp.asarray(np.broadcast_to(-s, (N, 3))),
+                               jnp.full(N, jnp.inf, jnp.float32), geom))
+    assert down.all()
 
 
 def test_no_nan_for_degenerate_rays_and_points_on_surfaces():
