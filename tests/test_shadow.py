@@ -195,7 +195,8 @@ def _report(kind, which):
 
 @pytest.mark.xfail(FMA_CONTRACTION, strict=True, reason=(
     "library bug: XLA:CPU contracts x*y - z*w into fma(x, y, -z*w), so the edge functions of a shared "
-    "edge are not exact negations of each other and rays through shared edges leak (see report)"))
+    "edge are not exact negations of each other and 10-40 % of the rays through a shared edge miss both "
+    "triangles (fix: antisymmetrise explicitly, E(a, b) = e(a, b) - e(b, a))"))
 @pytest.mark.parametrize("kind", RAY_KINDS)
 def test_watertight_on_shared_edges(kind):
     # zero leaks allowed: 5 points on every shared edge (computed in float32 from the float32
@@ -416,7 +417,7 @@ def test_degenerate_triangles_never_occlude(n):
     targets = padded(np.concatenate([Vi[:, 0], Vi[:, 2], (Vi[:, 0] + Vi[:, 2]) / 2]), n)
     N = len(targets)
     s = (np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0])).astype(np.float32)
-    origins = (targets - 0.2 * s).astype(np.float32)
+    origins = (targets - 0.1 * s).astype(np.float32)  # 0.15 m below
     assert np.all(geom.to_world(origins)[:, 2] > 0.1)  # above the ground
     # toward a light above: segments through the targets, ending 10 % beyond them, still above
     # the ground (targets at heights >= 0.3, the light at 2)

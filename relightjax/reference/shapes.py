@@ -106,3 +106,65 @@ def albedo_texture(gray, tint, contrast: float = 0.5) -> np.ndarray:
     g = colour.cctf_decoding(np.asarray(gray, np.float64) / 255.0, function="sRGB")
     g = 1.0 + contrast * (g / g.mean() - 1.0)
     return (np.clip(g, 0.05, None)[..., None] * np.asarray(tint, np.float64)).astype(np.float32)
+
+
+def triplanar_uv(vertices, faces, tile: float = 1.0) -> np.ndarray:
+    """Per-vertex UVs for a mesh whose faces own their vertices (``process=False``, no sharing):
+    each face is projected onto the coordinate plane most perpendicular to its normal, in units
+    of ``tile`` metres (a box-mapped texture, continuous across faces of the same orientation)."""
+    V = np.asarray(vertices, np.float64)
+    F = np.asarray(faces, np.int64)
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    axis = np.argmax(np.abs(n), axis=1)
+    uv = np.zeros((len(V), 2))
+    plane = {0: (1, 2), 1: (0, 2), 2: (0, 1)}
+    for k, (a, b) in plane.items():
+        idx = F[axis == k].reshape(-1)
+        uv[idx] = V[idx][:, [a, b]] / tile
+    return uv
+
+
+def unshared(mesh: trimesh.Trimesh, tile: float = 1.0, drop_facing=None, drop_below=None) -> trimesh.Trimesh:
+    """Copy of ``mesh`` whose faces own their vertices, with :func:`triplanar_uv` UVs.
+
+    ``drop_facing`` (a unit vector) and ``drop_below`` (a height) remove the faces whose normal is
+    within 1 degree of ``drop_facing`` and whose vertices all lie at or below ``drop_below`` in z
+    (a cylinder's bottom cap standing on the ground)."""
+    V = np.asarray(mesh.vertices, np.float64)
+    F = np.asarray(mesh.faces, np.int64)
+    if drop_facing is not None:
+        n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+        drop = n @ np.asarray(drop_facing, np.float64) > np.cos(np.radians(1.0))
+        if drop_below is not None:
+            drop &= V[F][..., 2].max(1) <= drop_below + 1e-9
+        F = F[~drop]
+    Vu = V[F].reshape(-1, 3)
+    Fu = np.arange(len(Vu)).reshape(-1, 3)
+    return _mesh(Vu, Fu, triplanar_uv(Vu, Fu, tile))
+
+
+def icosphere(centre, radius: float, subdivisions: int = 3, tile: float = 1.0) -> trimesh.Trimesh:
+    """Flat-faceted icosphere (``20 * 4**subdivisions`` triangles, outward normals)."""
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    m.apply_translation(np.asarray(centre, np.float64))
+    return unshared(m, tile)
+
+
+def cylinder(base_centre, radius: float, height: float, sections: int = 32, tile: float = 1.0,
+             bottom: bool = False) -> trimesh.Trimesh:
+    """Upright (z) cylinder standing on ``base_centre`` (``4 * sections`` triangles with both caps;
+    ``bottom=False`` drops the bottom cap, which would coincide with the ground)."""
+    m = trimesh.creation.cylinder(radius=radius, height=height, sections=sections)
+    c = np.asarray(base_centre, np.float64)
+    m.apply_translation(c + [0.0, 0.0, height / 2])
+    return unshared(m, tile, drop_facing=None if bottom else (0, 0, -1), drop_below=None if bottom else c[2])
+
+
+def rotated_z(mesh: trimesh.Trimesh, angle_rad: float, about) -> trimesh.Trimesh:
+    """``mesh`` rotated by ``angle_rad`` about the vertical axis through ``about`` (UVs kept)."""
+    c = np.asarray(about, np.float64)
+    ca, sa = np.cos(angle_rad), np.sin(angle_rad)
+    R = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1]])
+    V = (np.asarray(mesh.vertices) - c) @ R.T + c
+    return _mesh(V, np.asarray(mesh.faces), np.asarray(mesh.visual.uv))
