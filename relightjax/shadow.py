@@ -2,11 +2,16 @@
 
 Watertightness. Every inside test here is a sign test of edge functions that are *exactly*
 antisymmetric in the edge's two vertices: a shared edge ``(a, b)`` of two triangles evaluates
-to ``+e`` in one and ``-e`` in the other, bit for bit, because the edge function is a 2D cross
-product (directional rays, in light space) or a scalar triple product (rays from a common point,
-or per-ray origins) formed from the *same* vertex coordinates, and IEEE arithmetic negates
-``x*y - z*w`` exactly when the operands swap. With inclusive comparisons (``>= 0``) a ray through
-a shared edge or vertex hits at least one of the triangles: no leaks (trimesh #1766).
+to ``+e`` in one and ``-e`` in the other, bit for bit. The edge function is a 2D cross product
+(directional rays, in light space) or a scalar triple product (rays from a common point, or
+per-ray origins) formed from the *same* vertex coordinates, written as ``f(a, b) - f(b, a)``:
+XLA:CPU contracts ``x*y - z*w`` into an FMA, which rounds ``x*y - z*w`` and ``z*w - x*y``
+differently, but the difference of the two computed values negates exactly when they swap.
+With inclusive comparisons (``>= 0``) a ray through a shared edge hits at least one of the
+triangles: no leaks (trimesh #1766). The directional test also evaluates edge functions on
+corner offsets from the point (small and exact near a vertex), so rays through shared
+vertices do not leak either; the cone tests (point lights, primary rays) use linear forms in
+the ray direction, exact on edges but not guaranteed through a vertex.
 
 Speed. On the CPU the fastest layout for the paper's crude models is structure of arrays over
 the points with the loop over triangles unrolled inside ``jit`` so XLA fuses everything into
@@ -127,45 +132,49 @@ def occluded_directional_soa(
     """
     d = direction
     e1, e2 = orthonormal_basis(d)
-    # One elementwise op over all corners (not a matmul, not one op per corner) so a vertex
-    # shared by two triangles projects to bit-identical coordinates, and one op over all edges
-    # so a shared edge's coefficients are exact negations of each other.
+    # one elementwise op over all corners, so a vertex shared by two triangles projects to
+    # bit-identical light-space coordinates
     V = jnp.stack([geom.v0, geom.v1, geom.v2])  # (3, T, 3): corner, triangle, xyz
     dot = lambda P, u: P[..., 0] * u[0] + P[..., 1] * u[1] + P[..., 2] * u[2]
     X, Y = dot(V, e1), dot(V, e2)  # (3, T)
-    Xn, Yn = jnp.roll(X, -1, 0), jnp.roll(Y, -1, 0)  # next corner: edges ab, bc, ca
-    C, A, B = X * Yn - Y * Xn, Y - Yn, Xn - X  # E(q) = C + A qx + B qy, antisymmetric
-    (Cab, Cbc, Cca), (Aab, Abc, Aca), (Bab, Bbc, Bca) = C, A, B
-    x = X
-    area2 = Cab + Cbc + Cca
-    ok = jnp.abs(area2) > 0
-    s = jnp.where(area2 >= 0, 1.0, -1.0).astype(x.dtype)
-    Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca = (s * v for v in (Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca))
-    Cab = jnp.where(ok, Cab, -1.0)
+    area2 = jnp.sum(X * jnp.roll(Y, -1, 0) - Y * jnp.roll(X, -1, 0), 0)
+    ok = area2 != 0
+    # orient every triangle counter-clockwise by swapping corners b and c (reversing all three
+    # edges negates their edge functions exactly)
+    flip = area2 < 0
+    X = jnp.stack([X[0], jnp.where(flip, X[2], X[1]), jnp.where(flip, X[1], X[2])])
+    Y = jnp.stack([Y[0], jnp.where(flip, Y[2], Y[1]), jnp.where(flip, Y[1], Y[2])])
     # the occluder must lie between the point and the sun: the ray p + t d meets the
     # triangle's plane at t > 0, i.e. (w - n.p) has the sign of n.d (well conditioned for tiny
-    # triangles, unlike interpolating a depth through the edge functions)
+    # triangles, unlike interpolating a depth through the edge functions); degenerate and
+    # edge-on triangles get w = -1, n = 0: never hit
     nd = geom.normal @ d
-    sd = jnp.where(ok & (nd != 0), jnp.sign(nd), 0.0).astype(x.dtype)
+    live = ok & (nd != 0)
+    sd = jnp.where(live, jnp.sign(nd), 0.0).astype(X.dtype)
     nx, ny, nz = (geom.normal[:, k] * sd for k in range(3))
-    w = geom.plane * sd
+    w = jnp.where(live, geom.plane * sd, -1.0)
 
     px, py, pz = points[0], points[1], points[2]
     qx = px * e1[0] + py * e1[1] + pz * e1[2]
     qy = px * e2[0] + py * e2[1] + pz * e2[2]
     ign = ignore_tri
 
+    def edge(ux, uy, vx, vy):
+        # 2D cross product of corner offsets from q, made exactly antisymmetric in (u, v)
+        # whatever the compiler's FMA contraction: f(u, v) - f(v, u) negates exactly on a swap.
+        # Offsets from q (not a linear form in q) keep the sign right near vertices, where the
+        # offsets are small and exact.
+        return (ux * vy - uy * vx) - (vx * uy - vy * ux)
+
     def hit(c, i):
-        cab, aab, bab, cbc, abc, bbc, cca, aca, bca, nx_, ny_, nz_, w_ = c
-        eab = cab + aab * qx + bab * qy
-        ebc = cbc + abc * qx + bbc * qy
-        eca = cca + aca * qx + bca * qy
-        inside = (eab >= 0) & (ebc >= 0) & (eca >= 0)
+        ax, ay, bx, by, cx, cy, nx_, ny_, nz_, w_ = c
+        uax, uay, ubx, uby, ucx, ucy = ax - qx, ay - qy, bx - qx, by - qy, cx - qx, cy - qy
+        inside = (edge(uax, uay, ubx, uby) >= 0) & (edge(ubx, uby, ucx, ucy) >= 0) & (edge(ucx, ucy, uax, uay) >= 0)
         r = inside & (w_ - (nx_ * px + ny_ * py + nz_ * pz) > 0)
         return r if ign is None else r & (ign != i)
 
-    coeffs = (Cab, Aab, Bab, Cbc, Abc, Bbc, Cca, Aca, Bca, nx, ny, nz, w)
-    never = (-1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    coeffs = (X[0], Y[0], X[1], Y[1], X[2], Y[2], nx, ny, nz, w)
+    never = (0.0,) * 9 + (-1.0,)
     return _reduce_over_triangles(coeffs, hit, points.shape[1], never)
 
 
@@ -176,7 +185,9 @@ def _cone_coeffs(geom: Geometry, apex: Float[Array, "3"]):
     whose plane passes through the apex (it cannot be hit from there).
     """
     P = jnp.stack([geom.v0, geom.v1, geom.v2]) - apex  # (3, T, 3), one op for every corner
-    nab, nbc, nca = jnp.cross(P, jnp.roll(P, -1, 0))  # one op for every edge (watertight)
+    Pn = jnp.roll(P, -1, 0)
+    # a x b - b x a: exactly antisymmetric in the edge's corners even under FMA contraction
+    nab, nbc, nca = jnp.cross(P, Pn) - jnp.cross(Pn, P)
     c = P[2]
     vol = jnp.sum(nab * c, -1)
     s = jnp.where(vol >= 0, 1.0, -1.0).astype(P.dtype)[:, None]
@@ -253,8 +264,11 @@ def any_hit(
         bx_, by_, bz_ = b0 - ox, b1 - oy, b2 - oz
         cx_, cy_, cz_ = c0 - ox, c1 - oy, c2 - oz
 
-        def trip(px, py, pz, qx, qy, qz):  # d . (p x q)
+        def trip1(px, py, pz, qx, qy, qz):  # d . (p x q)
             return dx * (py * qz - pz * qy) + dy * (pz * qx - px * qz) + dz * (px * qy - py * qx)
+
+        def trip(px, py, pz, qx, qy, qz):  # exactly antisymmetric in (p, q), FMA or not
+            return trip1(px, py, pz, qx, qy, qz) - trip1(qx, qy, qz, px, py, pz)
 
         eab = trip(ax_, ay_, az_, bx_, by_, bz_)
         ebc = trip(bx_, by_, bz_, cx_, cy_, cz_)

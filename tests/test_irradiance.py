@@ -143,7 +143,7 @@ def test_point_light_is_I_h_over_r3_in_world_units(scale, offset):
 
 
 _FLOAT32_LIGHTS = pytest.mark.xfail(strict=True, reason=(
-    "library bug: Lighting stores point-light positions as float32 world coordinates and "
+    "known limitation (issue 6): Lighting stores point-light positions as float32 world coordinates and "
     "bake.to_internal_points recentres them in float32, so 1e5 m from the origin a light is off by "
     "up to 4 mm (ulp 7.8 mm): I h / r^3 is wrong by 1e-2 for a 1 m scene and by 100 % for a 1 mm one"))
 

@@ -193,24 +193,25 @@ def _report(kind, which):
     return bad
 
 
-@pytest.mark.xfail(FMA_CONTRACTION, strict=True, reason=(
-    "library bug: XLA:CPU contracts x*y - z*w into fma(x, y, -z*w), so the edge functions of a shared "
-    "edge are not exact negations of each other and 10-40 % of the rays through a shared edge miss both "
-    "triangles (fix: antisymmetrise explicitly, E(a, b) = e(a, b) - e(b, a))"))
 @pytest.mark.parametrize("kind", RAY_KINDS)
 def test_watertight_on_shared_edges(kind):
+    # FMA_CONTRACTION says whether this machine's XLA contracts x*y - z*w (it did here): the edge
+    # functions are antisymmetrised explicitly, f(a, b) - f(b, a), so this holds either way
     # zero leaks allowed: 5 points on every shared edge (computed in float32 from the float32
     # internal vertices, so within rounding of the edge), aimed at from below
     bad = _report(kind, "edge")
     assert not bad, f"{kind}: rays through shared edges that miss both triangles: {bad}"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "library bug: the edge functions are antisymmetric but their signs are not exact (C + A qx + B qy, "
-    "d.(a' x b'), n.D round before the sign test), so around a vertex all spokes can round to the "
-    "same side and a ray through the vertex misses every triangle of its fan (leaks even in pure "
-    "IEEE float32 without FMA)"))
-@pytest.mark.parametrize("kind", RAY_KINDS)
+@pytest.mark.parametrize("kind", [
+    "directional",
+    pytest.param("any_hit", marks=pytest.mark.xfail(strict=True, reason=(
+        "known limitation (issue 6): the triple products round before the sign test, so around a "
+        "vertex all spokes can round to the same side and a ray through the vertex misses its fan"))),
+    pytest.param("toward_point", marks=pytest.mark.xfail(strict=True, reason=(
+        "known limitation (issue 6): the cone test is a linear form n.D in the ray direction, "
+        "exact on shared edges but not through a vertex"))),
+])
 def test_watertight_at_vertices(kind):
     # zero leaks allowed: rays aimed at every interior vertex (the union of its fan covers a
     # neighbourhood of it, so a ray within rounding of the vertex must hit)
