@@ -2,7 +2,7 @@
 
 A scene like Madsen & Laursen's: a textured ground, a brick wall behind, a dark box standing on
 the ground like a loudspeaker and a white calibration object (``card``: a horizontal quad, a
-vertical quad facing the camera and a tilted triangle). Original lighting: a sun with the real
+vertical quad on its far edge and a vertical triangular fin whose shadow falls on the card). Original lighting: a sun with the real
 sun's angular size and a bluish sky. Targets: ``sun_moved`` (the paper's Fig. 1), ``point_light``
 (Fig. 4: weak ambient, a point light ~1 m above the middle of the scene) and ``sunset``.
 
@@ -40,7 +40,7 @@ def demo_scene(width: int, height: int) -> rm.SceneDescription:
         rm.Part("ground", shapes.rect([0, 0, 0], [1, 0, 0], [0, 1, 0], 20.0, 20.0, tile=3.0), ground_tex),
         rm.Part("wall", shapes.rect([0, 2.0, 1.25], [1, 0, 0], [0, 0, 1], 10.0, 2.5, tile=2.4), brick_tex),
         rm.Part("speaker", shapes.box([-0.8, 0.3, 0.45], [0.45, 0.4, 0.9]), (0.3, 0.3, 0.3)),
-        rm.Part("card", shapes.calibration_card(0.75, -0.75), (CARD_ALBEDO,) * 3),
+        rm.Part("card", shapes.calibration_card_gnomon(0.75, -0.75), (CARD_ALBEDO,) * 3),
     ]
     camera = rm.LookAtCamera(origin=(0.25, -3.9, 2.75), target=(0.0, 0.3, 0.4), up=(0, 0, 1),
                              fov_deg=58.0, width=width, height=height, principal_offset=(0.02, -0.03))

@@ -39,7 +39,7 @@ def validation_scene(width: int, height: int) -> rm.SceneDescription:
         rm.Part("pillar", shapes.box([-1.6, 1.6, 1.0], [0.4, 0.4, 2.0]), (0.55, 0.50, 0.45)),
         rm.Part("crate", shapes.box([0.9, 1.4, 0.3], [1.0, 0.7, 0.6]), (0.45, 0.30, 0.18)),
         rm.Part("cube", shapes.box([-0.9, -0.2, 0.225], [0.45, 0.45, 0.45]), (0.2, 0.35, 0.6)),
-        rm.Part("card", shapes.calibration_card(0.6, -0.9), (CARD_ALBEDO,) * 3),
+        rm.Part("card", shapes.calibration_card_gnomon(0.6, -0.9), (CARD_ALBEDO,) * 3),
     ]
     camera = rm.LookAtCamera(origin=(3.2, -4.6, 4.1), target=(-0.8, 0.7, 0.5), up=(0, 0, 1),
                              fov_deg=62.0, width=width, height=height, principal_offset=(-0.015, 0.02))

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import equinox as eqx
 import jax
@@ -46,13 +47,15 @@ from .shadow import orthonormal_basis
 
 class CardData(eqx.Module):
     """Card pixels: ``L (3, M)`` observed linear values, ``surf`` their surface samples,
-    ``weight (M,)`` (0 for dropped pixels), ``albedo (3,)``, ``pixels (M, 2)`` int (row, col)."""
+    ``weight (M,)`` (0 for dropped pixels), ``albedo (3,)``, ``pixels (M, 2)`` int (row, col),
+    ``footprint`` the median size of a card pixel on the card, internal units (0 if unknown)."""
 
     L: Float[Array, "3 M"]
     surf: Surface
     weight: Float[Array, " M"]
     albedo: Float[Array, "3"]
     pixels: Array
+    footprint: float = eqx.field(static=True, default=0.0)
 
     @property
     def size(self) -> int:
@@ -64,9 +67,11 @@ class NotIdentifiable(NumericalError):
 
 
 def card_pixels(photo, gb: GBuffer, part_ids=(), mask=None, albedo=None, clip_level=None,
-                photo_invalid=None) -> CardData:
+                photo_invalid=None, camera=None, geom: Geometry | None = None) -> CardData:
     """Select the card's pixels: mesh parts ``part_ids`` and/or a ``mask (H, W)``; drop pixels that
-    see no geometry, are clipped (``>= clip_level``), non-finite or flagged invalid."""
+    see no geometry, are clipped (``>= clip_level``), non-finite or flagged invalid. With the
+    ``camera`` and ``geom`` the pixel footprint on the card is recorded (it sets the final
+    soft-visibility width of the fit)."""
     valid = np.asarray(gb.valid)
     part = np.asarray(gb.part)
     sel = np.zeros_like(valid)
@@ -93,8 +98,14 @@ def card_pixels(photo, gb: GBuffer, part_ids=(), mask=None, albedo=None, clip_le
                          "at least 10 are needed", key="calibration")
     rho = np.full(3, 0.8, np.float32) if albedo is None else np.asarray(albedo, np.float32)
     Lc = np.where(ok[rows, cols][:, None], L[rows, cols], 0.0)
+    footprint = 0.0
+    if camera is not None and geom is not None:
+        depth = np.asarray(gb.depth)[rows, cols]
+        cosv = np.abs(np.sum(nrm * (geom.to_internal(camera.center) - pos), -1)) / np.maximum(
+            np.linalg.norm(geom.to_internal(camera.center) - pos, axis=-1), 1e-12)
+        footprint = float(np.median(depth / camera.K[0, 0] / np.maximum(cosv, 0.2)) / geom.scale)
     return CardData(L=jnp.asarray(Lc.T), surf=Surface.from_points(pos, nrm, tri), weight=jnp.asarray(w),
-                    albedo=jnp.asarray(rho), pixels=jnp.asarray(np.stack([rows, cols], 1)))
+                    albedo=jnp.asarray(rho), pixels=jnp.asarray(np.stack([rows, cols], 1)), footprint=footprint)
 
 
 def soft_occlusion(points: Float[Array, "3 M"], direction: Float[Array, "3"], geom: Geometry, width,
@@ -170,11 +181,33 @@ def hemisphere_grid(n: int, up) -> np.ndarray:
 _sun_terms_batch = jax.jit(jax.vmap(lambda s, surf, geom: sun_term(surf, s, geom), in_axes=(0, None, None)))
 
 
+def _terms_and_costs(dirs, data: CardData, geom: Geometry):
+    B = 128
+    pad = (-len(dirs)) % B
+    D = np.concatenate([dirs, np.repeat(dirs[:1], pad, 0)]).astype(np.float32)
+    terms = np.concatenate([np.asarray(_sun_terms_batch(jnp.asarray(D[i:i + B]), data.surf, geom))
+                            for i in range(0, len(D), B)])[: len(dirs)]
+    return terms, np.array([_linear_light_fit(t, data)[2] for t in terms])
+
+
+def _refine_direction(s, data: CardData, geom: Geometry, radius_deg=4.0, n=256):
+    """The best direction (hard visibility, linear light fit) within ``radius_deg`` of ``s``."""
+    s = np.asarray(s, np.float64) / np.linalg.norm(s)
+    t1 = np.cross(s, [1.0, 0, 0] if abs(s[0]) < 0.9 else [0, 1.0, 0])
+    t1 /= np.linalg.norm(t1)
+    t2 = np.cross(s, t1)
+    k = np.arange(n) + 0.5
+    r = np.radians(radius_deg) * np.sqrt(k / n)
+    phi = k * math.pi * (3 - math.sqrt(5))
+    D = s + np.tan(r)[:, None] * (np.cos(phi)[:, None] * t1 + np.sin(phi)[:, None] * t2)
+    D = np.concatenate([s[None], D / np.linalg.norm(D, axis=1, keepdims=True)])
+    _, costs = _terms_and_costs(D, data, geom)
+    return D[int(np.argmin(costs))].astype(np.float32)
+
+
 def _grid_search(data: CardData, geom: Geometry, up, n=1500, keep=4):
     dirs = hemisphere_grid(n, up)
-    terms = np.concatenate([np.asarray(_sun_terms_batch(jnp.asarray(dirs[i:i + 256]), data.surf, geom))
-                            for i in range(0, len(dirs), 256)])
-    costs = np.array([_linear_light_fit(t, data)[2] for t in terms])
+    terms, costs = _terms_and_costs(dirs, data, geom)
     order = np.argsort(costs)
     picked = []
     for i in order:  # the best few directions at least 15 degrees apart
@@ -223,7 +256,7 @@ def crude_estimate(data: CardData, geom: Geometry, gb: GBuffer | None = None, sh
         method = "shadow"
     else:
         dirs, _ = _grid_search(data, geom, up, keep=1)
-        s = dirs[0].astype(float)
+        s = _refine_direction(dirs[0], data, geom, radius_deg=3.0).astype(float)
         method = "grid"
     s32 = jnp.asarray(s, jnp.float32)
     term = np.asarray(sun_term(data.surf, s32, geom))
@@ -295,12 +328,14 @@ def _solve(y0, s0, width, w, data, geom, scale, rtol, max_steps):
 
 
 def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, up=(0.0, 0.0, 1.0),
-                 widths=(3e-2, 1e-2, 3e-3, 1e-3), irls_rounds: int = 2, n_starts: int = 4,
+                 widths=(3.0, 1.0), irls_rounds: int = 2, n_starts: int = 3,
                  angular_diameter_deg: float = 0.53, rtol: float = 1e-6, max_steps: int = 200) -> LightFit:
     """Fit sun direction, ambient and sun RGB to the card's pixels (see the module docstring).
 
     ``init``: a starting lighting (e.g. the crude estimate), tried first; ``widths``: the soft
-    visibility schedule in internal units (scene radius = 1), ending near the physical penumbra;
+    visibility schedule in units of the final width, which is half a pixel's footprint on the
+    card (the photo's pixels average the shadow edge over their area, which a logistic edge of
+    that width mimics) or the physical penumbra of a card-sized occluder, whichever is larger;
     ``irls_rounds``: Cauchy reweighting rounds at each width; ``n_starts``: extra starts from
     the best distinct hemisphere-grid directions. Raises :class:`NotIdentifiable` when no card
     pixel is in direct sun under the fit, :class:`NumericalError` when every start failed.
@@ -309,37 +344,66 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     w_data = np.asarray(data.weight, np.float32)
     Lnp = np.asarray(data.L)
     scale = jnp.float32(max(float(np.median(Lnp[:, w_data > 0])), 1e-6))
+    P = np.asarray(data.surf.position)[:, w_data > 0]
+    card_radius = float(np.max(np.linalg.norm(P - P.mean(1, keepdims=True), axis=0)))
+    penumbra = math.radians(max(angular_diameter_deg, 0.05)) * card_radius
+    final = max(0.5 * data.footprint, penumbra, 1e-6)
+    widths = tuple(float(f) * final for f in widths)
     starts = []
     if init is not None and init.num_suns:
         starts.append(np.asarray(init.sun_direction[0], np.float32))
     grid_dirs, grid_terms = _grid_search(data, geom, up, keep=n_starts)
     starts += [d for d in grid_dirs]
-    best = None
+    good = w_data > 0
+
+    def reweight(r, w):
+        # Cauchy weights; the scale is robust (median residual) but floored at 20% of the signal,
+        # so on clean data the few shadow-edge pixels - the informative ones - keep their weight
+        rr = np.asarray(r).reshape(3, M)
+        rp = np.sqrt(np.sum(rr ** 2, 0)) / np.sqrt(np.maximum(np.asarray(w), 1e-12))
+        c = max(4.0 * 1.4826 * float(np.median(rp[good])), 0.2)  # residuals are in units of `scale`
+        return jnp.asarray(np.where(good, w_data / (1.0 + (rp / c) ** 2), 0.0).astype(np.float32))
+
+    def run(s0, y, w, schedule, rounds):
+        """Least squares through the width schedule, then ``rounds - 1`` reweighted solves at the
+        last width (reweighting before convergence would down-weight exactly the shadow-edge
+        pixels that a slightly wrong direction mispredicts)."""
+        result, steps, r = None, 0, None
+        plan = [(wd, False) for wd in schedule] + [(schedule[-1], True)] * (rounds - 1)
+        for width, rew in plan:
+            if rew:
+                w = reweight(r, w)
+            y, result, n, r = _solve(y, s0, jnp.float32(width), w, data, geom, scale, rtol, max_steps)
+            steps += int(n)
+            # recentre the chart on the new direction so t stays small (no drift, no pole)
+            s0 = _chart(s0)(y["t"])
+            y = {**y, "t": jnp.zeros(2, jnp.float32)}
+        return dict(y=y, s0=s0, w=w, r=r, cost=_select_cost(y, s0), result=result, steps=steps,
+                    ok=bool(result == optx.RESULTS.successful))
+
+    def _select_cost(y, s0):
+        # starts are compared on one footing: the unweighted mean per-pixel error of the hard
+        # model (IRLS weights differ between starts, so their weighted costs do not compare)
+        pred = card_model(_chart(s0)(y["t"]), jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom)
+        e = np.sqrt(np.sum((np.asarray(pred) - Lnp) ** 2, 0))[w_data > 0]
+        return float(np.mean(e))
+
+    # every start through the whole width schedule (one reweighting per width), the best final
+    # cost wins and gets the remaining reweighting rounds at the final width
+    cands = []
     for s_start in starts:
-        s0 = jnp.asarray(s_start)
+        s0 = jnp.asarray(_refine_direction(s_start, data, geom))
         amb, sun, _ = _linear_light_fit(np.asarray(sun_term(data.surf, s0, geom)), data)
         y = {"t": jnp.zeros(2, jnp.float32), "la": jnp.log(jnp.asarray(amb, jnp.float32)),
              "ls": jnp.log(jnp.asarray(sun, jnp.float32))}
-        w = jnp.asarray(w_data)
-        result, steps, r = None, 0, None
-        for width in widths:
-            for _ in range(irls_rounds):
-                y, result, n, r = _solve(y, s0, jnp.float32(width), w, data, geom, scale, rtol, max_steps)
-                steps += int(n)
-                # recentre the chart on the new direction so t stays small (no drift, no pole)
-                s0 = _chart(s0)(y["t"])
-                y = {**y, "t": jnp.zeros(2, jnp.float32)}
-                rr = np.asarray(r).reshape(3, M)
-                rp = np.sqrt(np.sum(rr ** 2, 0)) / np.sqrt(np.maximum(np.asarray(w), 1e-12))
-                good = w_data > 0
-                mad = float(np.median(np.abs(rp[good] - np.median(rp[good])))) * 1.4826 + 1e-9
-                c = 2.385 * max(mad, 1e-6)
-                w = jnp.asarray(np.where(good, w_data / (1.0 + (rp / c) ** 2), 0.0).astype(np.float32))
-        cost = float(np.sum(np.asarray(r) ** 2))
-        ok = result == optx.RESULTS.successful
-        cand = dict(y=y, s0=s0, w=w, r=r, cost=cost, result=result, steps=steps, ok=bool(ok))
-        if best is None or (cand["ok"], -cand["cost"]) > (best["ok"], -best["cost"]):
-            best = cand
+        cands.append(run(s0, y, jnp.asarray(w_data), widths, 1))
+    if os.environ.get("RELIGHTJAX_DEBUG_FIT"):
+        print("widths", widths, "footprint", data.footprint, "card radius", card_radius)
+        for st, c in zip(starts, cands):
+            print("start", st, "->", np.asarray(_chart(c["s0"])(c["y"]["t"])), "cost", c["cost"], c["result"])
+    first = min(cands, key=lambda c: (not c["ok"], c["cost"]))
+    best = run(first["s0"], first["y"], first["w"], widths[-1:], irls_rounds + 1)
+    best["steps"] += sum(c["steps"] for c in cands)
     if not best["ok"]:
         raise NumericalError(f"the light fit did not converge from any of {len(starts)} starts "
                              f"(solver result: {best['result']})")

@@ -98,6 +98,23 @@ def calibration_card(x: float, y: float, size: float = 0.3, lift: float = 0.003,
     return concatenate([flat, upright, tri])
 
 
+def calibration_card_gnomon(x: float, y: float, size: float = 0.3, lift: float = 0.003) -> trimesh.Trimesh:
+    """The calibration object of two quads and a triangle, built so the sun is identifiable from
+    its pixels alone: a horizontal square (normal +z), a vertical square on its far edge (facing
+    -y) and a vertical right-triangle fin standing on the horizontal square along its diagonal
+    (front normal (1, -1, 0)/sqrt 2), whose shadow - a sundial's gnomon - falls on the card for
+    most sun positions. Three orientations alone leave a one-parameter family of sun directions
+    (three cosines for two direction and two intensity unknowns up to an affine map); the
+    fin's shadow edge removes it."""
+    flat = rect([x, y, lift], [1, 0, 0], [0, 1, 0], size, size)
+    upright = rect([x, y + size / 2, lift + size / 2], [1, 0, 0], [0, 0, 1], size, size)
+    b = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
+    c0 = np.array([x - 0.3 * size, y - 0.3 * size, lift])
+    c1 = c0 + 0.45 * size * b
+    apex = c1 + np.array([0.0, 0.0, 0.7 * size])
+    return concatenate([flat, upright, triangle(c0, c1, apex)])
+
+
 def albedo_texture(gray, tint, contrast: float = 0.5) -> np.ndarray:
     """Linear RGB albedo texture ``H W 3`` float32 from an 8-bit sRGB grey image ``H W``: ``tint``
     times a pattern of mean 1 whose deviations are scaled by ``contrast``."""

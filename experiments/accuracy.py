@@ -1,0 +1,60 @@
+"""Accuracy of relightjax against Mitsuba 3 on three scene families (courtyard, room, clutter).
+
+    python experiments/accuracy.py                       # configs/accuracy.yaml
+    python experiments/accuracy.py --scenes room --force # re-render one scene's bundle
+
+Generates (or reuses) the bundles under ``outputs/accuracy/``, relights every target per pixel
+and per vertex, compares with Mitsuba's render and with the oracle ratios, and writes
+``outputs/accuracy/accuracy.json``, the tables of ``docs/accuracy.md`` and
+``docs/accuracy_errors.png``. The logic lives in :mod:`relightjax.reference.accuracy`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+try:
+    import relightjax  # noqa: F401
+except ImportError:  # run from a checkout without installing
+    sys.path.insert(0, str(ROOT))
+
+
+def main(argv=None) -> int:
+    from relightjax.reference import accuracy as acc
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "accuracy.yaml"))
+    ap.add_argument("--scenes", nargs="*", help="subset of the config's scenes")
+    ap.add_argument("--force", action="store_true", help="re-render bundles even when they match")
+    ap.add_argument("--no-docs", action="store_true", help="do not touch docs/accuracy.md and the figure")
+    a = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    start = time.strftime("%H:%M:%S")
+    log = lambda m: print(f"{time.perf_counter() - t0:7.1f}s {m}", flush=True)
+    cfg = acc.load_config(a.config)
+    for k in ("out_dir", "json", "markdown", "figure"):  # relative to the checkout, not the cwd
+        if not Path(cfg[k]).is_absolute():
+            cfg[k] = str(ROOT / cfg[k])
+    report = acc.run(cfg, scenes=a.scenes, log=log, force=a.force)
+    report["started"] = start
+    report["command"] = " ".join(["python", "experiments/accuracy.py"] + (argv if argv is not None else sys.argv[1:]))
+    out = Path(cfg["json"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(acc.strip_images(report), indent=2))
+    log(f"wrote {out}")
+    if not a.no_docs:
+        acc.error_figure(report, cfg["figure"])
+        acc.write_markdown(report, cfg["markdown"])
+        log(f"wrote {cfg['markdown']} and {cfg['figure']}")
+    print(acc.markdown_tables(report))
+    print(f"total {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
