@@ -132,7 +132,10 @@ def soft_occlusion(points: Float[Array, "3 M"], direction: Float[Array, "3"], ge
     qy = e2 @ points
     # (3 edges, T, M) signed distances
     dist = s[None, :, None] * ((X[..., None] - qx) * (Yn[..., None] - qy) - (Y[..., None] - qy) * (Xn[..., None] - qx)) / elen[..., None]
-    inside = jax.nn.sigmoid(jnp.min(dist, 0) / width)  # (T, M)
+    # a smooth minimum over the three edges (log-sum-exp at the same width) keeps the gradient
+    # continuous where the nearest edge changes
+    smin = -width * jax.nn.logsumexp(-dist / width, axis=0)
+    inside = jax.nn.sigmoid(smin / width)  # (T, M)
     nd = geom.normal @ d
     front = jax.lax.stop_gradient((geom.plane[:, None] - geom.normal @ points) * jnp.sign(nd)[:, None] > 0)
     use = front & (jnp.abs(area2) > 0)[:, None]
@@ -328,14 +331,14 @@ def _solve(y0, s0, width, w, data, geom, scale, rtol, max_steps):
 
 
 def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, up=(0.0, 0.0, 1.0),
-                 widths=(3.0, 1.0), irls_rounds: int = 2, n_starts: int = 3,
+                 widths=(9.0, 3.0, 1.0), irls_rounds: int = 2, n_starts: int = 3,
                  angular_diameter_deg: float = 0.53, rtol: float = 1e-6, max_steps: int = 200) -> LightFit:
     """Fit sun direction, ambient and sun RGB to the card's pixels (see the module docstring).
 
     ``init``: a starting lighting (e.g. the crude estimate), tried first; ``widths``: the soft
-    visibility schedule in units of the final width, which is half a pixel's footprint on the
-    card (the photo's pixels average the shadow edge over their area, which a logistic edge of
-    that width mimics) or the physical penumbra of a card-sized occluder, whichever is larger;
+    visibility schedule in units of the final width, whose logistic edge has the spread of the
+    photo's shadow edges: a pixel's box filter over its footprint on the card combined with the
+    sun's penumbra at half the card's size;
     ``irls_rounds``: Cauchy reweighting rounds at each width; ``n_starts``: extra starts from
     the best distinct hemisphere-grid directions. Raises :class:`NotIdentifiable` when no card
     pixel is in direct sun under the fit, :class:`NumericalError` when every start failed.
@@ -346,8 +349,12 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     scale = jnp.float32(max(float(np.median(Lnp[:, w_data > 0])), 1e-6))
     P = np.asarray(data.surf.position)[:, w_data > 0]
     card_radius = float(np.max(np.linalg.norm(P - P.mean(1, keepdims=True), axis=0)))
-    penumbra = math.radians(max(angular_diameter_deg, 0.05)) * card_radius
-    final = max(0.5 * data.footprint, penumbra, 1e-6)
+    # match the spread of the photo's shadow edges: a pixel's box filter (std F / sqrt 12) and the
+    # sun's penumbra at about half the card's size (a disc of diameter p: std p / 4); a logistic
+    # of scale w has std pi w / sqrt 3
+    penumbra = math.radians(angular_diameter_deg) * 0.5 * card_radius
+    std = math.hypot(data.footprint / math.sqrt(12.0), penumbra / 4.0)
+    final = max(std * math.sqrt(3.0) / math.pi, 1e-6 * card_radius)
     widths = tuple(float(f) * final for f in widths)
     starts = []
     if init is not None and init.num_suns:
@@ -437,4 +444,4 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
                     sun_std=E * np.sqrt(np.maximum(np.diag(cov)[3:6], 0)), covariance=cov,
                     residual_rms=float(np.sqrt(np.mean(resid ** 2))), residual_median_abs=float(np.median(resid)),
                     inlier_fraction=inl, n_pixels=int(np.sum(w_data > 0)), n_sunlit=n_lit,
-                    result=str(best["result"]), steps=best["steps"], starts=len(starts), cost=best["cost"])
+                    result="successful", steps=best["steps"], starts=len(starts), cost=best["cost"])

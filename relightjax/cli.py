@@ -45,18 +45,58 @@ def cmd_relight(args) -> int:
     _check_output_image(args.output)
     if args.ratio:
         _check_output_image(args.ratio, "--ratio")
+    options = _bake_options(args)
     scene = load_scene(args.scene)
-    if scene.lighting is None:
-        raise SceneError("the scene has no original 'lighting' block, which `relight` needs as the original "
-                         "lighting (add one, or estimate it once the light fit exists)",
-                         path=args.scene, key="lighting")
     target = load_lighting(args.lighting)
-    prep = prepare(scene, options=_bake_options(args))
+    if args.original == "given":
+        if scene.lighting is None:
+            raise SceneError("the scene has no original 'lighting' block, which `relight` needs as the original "
+                             "lighting (add one, or estimate it with --original fit|crude)",
+                             path=args.scene, key="lighting")
+        original = scene.lighting
+    else:
+        original, _ = _estimate(scene, args.original)
+    prep = prepare(scene, original=original, options=options)
     relit, aux = prep.relighter(target, return_aux=True)
     write_image(args.output, relit)
     if args.ratio:
         write_image(args.ratio, aux["ratio"])
     print(f"wrote {args.output}")
+    return 0
+
+
+def _estimate(scene, method):
+    from .calibrate import NotIdentifiable
+    from .pipeline import estimate_lighting
+
+    try:
+        return estimate_lighting(scene, method)
+    except NotIdentifiable as e:
+        # a property of the photo, not a crash: say it as bad input
+        raise SceneError(f"cannot estimate the lighting from the calibration card: {e}", path=scene.path,
+                         key="calibration") from None
+
+
+def cmd_fit(args) -> int:
+    import json
+    import time
+
+    from .scene import load_scene, save_lighting
+
+    if not args.output.lower().endswith((".yaml", ".yml")):
+        raise SceneError(f"expected a lighting file name ending in .yaml, got {args.output!r}", key="-o")
+    if not os.path.isdir(os.path.dirname(os.path.abspath(args.output))):
+        raise SceneError("the output folder does not exist", key="-o")
+    scene = load_scene(args.scene)
+    t0 = time.perf_counter()
+    lighting, info = _estimate(scene, args.method)
+    info["wall_s"] = time.perf_counter() - t0
+    save_lighting(lighting, args.output)
+    d = lighting.to_dict()
+    print(f"wrote {args.output}: ambient {[round(x, 4) for x in d['ambient']]}, "
+          f"sun {[round(x, 4) for x in d['lights'][0]['direction']]} "
+          f"irradiance {[round(x, 4) for x in d['lights'][0]['irradiance']]}")
+    print(json.dumps(info))
     return 0
 
 
@@ -89,8 +129,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("lighting", help="LIGHTING.yaml: the new lighting")
     p.add_argument("-o", "--output", required=True, help="output image (.exr linear, .png sRGB, ...)")
     p.add_argument("--ratio", help="also write the ratio map I_r/I_o (float, best as .exr)")
+    p.add_argument("--original", choices=("given", "fit", "crude"), default="given",
+                   help="original lighting: the scene's 'lighting' block (default), or estimated from the card")
     _add_bake_args(p)
     p.set_defaults(func=cmd_relight)
+    p = sub.add_parser("fit", help="estimate the original lighting from the calibration card")
+    p.add_argument("scene", help="scene.yaml with a 'calibration' block")
+    p.add_argument("-o", "--output", required=True, help="LIGHTING.yaml to write")
+    p.add_argument("--method", choices=("fit", "crude"), default="fit",
+                   help="'fit': optimistix least squares (default); 'crude': the paper's manual procedure")
+    p.set_defaults(func=cmd_fit)
     return ap
 
 

@@ -44,6 +44,40 @@ def clip_level_of(scene: Scene) -> float | None:
     return None if ext in _HDR_EXTS else LDR_CLIP_LEVEL
 
 
+def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = None, geom: Geometry | None = None,
+                      shadow_base=None, shadow_tip=None, object_height=None, up=(0.0, 0.0, 1.0)):
+    """Estimate the original lighting from the scene's calibration card.
+
+    ``method``: ``'crude'`` (the paper's section 5, :func:`~relightjax.calibrate.crude_estimate`)
+    or ``'fit'`` (the optimistix fit started from the crude estimate). Returns
+    ``(lighting, info)`` with ``info`` a dict of diagnostics (method, sun uncertainty, residuals).
+    """
+    from .calibrate import card_pixels, crude_estimate, fit_lighting
+
+    if method not in ("fit", "crude"):
+        raise SceneError(f"expected 'fit' or 'crude', got {method!r}", key="--method")
+    cal = scene.calibration
+    if cal is None:
+        raise SceneError("the scene has no 'calibration' block, which light estimation needs",
+                         path=scene.path, key="calibration")
+    geom = geom if geom is not None else geometry_of(scene)
+    gb = gb if gb is not None else rasterize(geom, scene.camera)
+    ids = [scene.mesh.part_index(p) for p in cal.parts]
+    data = card_pixels(scene.photo, gb, ids, cal.mask, cal.albedo, clip_level_of(scene), scene.photo_invalid,
+                       camera=scene.camera, geom=geom)
+    crude = crude_estimate(data, geom, gb, shadow_base, shadow_tip, object_height, up)
+    info = {"method": method, "crude_sun_from": crude.method, "card_pixels": data.size,
+            "albedo_known": cal.albedo is not None}
+    if method == "crude":
+        return crude.lighting, info
+    fit = fit_lighting(data, geom, init=crude.lighting, up=up)
+    info.update(sun_std_deg=fit.sun_std_deg, ambient_std=fit.ambient_std.tolist(), sun_std=fit.sun_std.tolist(),
+                residual_rms=fit.residual_rms, residual_median_abs=fit.residual_median_abs,
+                inlier_fraction=fit.inlier_fraction, n_sunlit=fit.n_sunlit, solver_result=fit.result,
+                steps=fit.steps, starts=fit.starts)
+    return fit.lighting, info
+
+
 def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions = BakeOptions()) -> Prepared:
     """Rasterise the scene's camera, bake ``I_o`` under ``original`` (default: the scene's own
     ``lighting``) and build the :class:`Relighter`."""

@@ -185,3 +185,24 @@ def rotated_z(mesh: trimesh.Trimesh, angle_rad: float, about) -> trimesh.Trimesh
     R = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1]])
     V = (np.asarray(mesh.vertices) - c) @ R.T + c
     return _mesh(V, np.asarray(mesh.faces), np.asarray(mesh.visual.uv))
+
+
+def grid(centre, u_axis, v_axis, size_u: float, size_v: float, n_u: int, n_v: int,
+         tile: float = 1.0) -> trimesh.Trimesh:
+    """:func:`rect` tessellated into ``n_u x n_v`` quads (``2 n_u n_v`` triangles, shared
+    vertices, continuous UVs in units of ``tile``); front normal ``u_axis x v_axis``. A finer
+    mesh for the per-vertex variant, whose interpolation cannot resolve a shadow smaller than
+    a triangle of the mesh."""
+    c = np.asarray(centre, np.float64)
+    u = np.asarray(u_axis, np.float64)
+    v = np.asarray(v_axis, np.float64)
+    u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+    a = np.linspace(-size_u / 2, size_u / 2, n_u + 1)
+    b = np.linspace(-size_v / 2, size_v / 2, n_v + 1)
+    A, B = np.meshgrid(a, b, indexing="ij")
+    V = c + A.reshape(-1, 1) * u + B.reshape(-1, 1) * v
+    uv = np.stack([(A + size_u / 2).reshape(-1), (B + size_v / 2).reshape(-1)], 1) / tile
+    idx = np.arange((n_u + 1) * (n_v + 1)).reshape(n_u + 1, n_v + 1)
+    p00, p10, p11, p01 = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    F = np.concatenate([np.stack([p00, p10, p11], -1).reshape(-1, 3), np.stack([p00, p11, p01], -1).reshape(-1, 3)])
+    return _mesh(V, F, uv)

@@ -1,0 +1,168 @@
+"""Per-frame sun-moved time against pixels and against triangles (issue 5), with a figure.
+
+- pixels: the bundled demo scene (19 triangles, the unrolled shadow test) and the synthetic
+  ground + 3 icospheres (962 triangles, the scan over 32-triangle blocks) at 0.1 .. 2 MP
+  (``relightjax.bench.scaled_scene``);
+- triangles: ground + icospheres (``relightjax.bench.synthetic_scene``) from 82 to ~400k
+  triangles at 0.3 MP (640x480).
+
+Each point: ``relightjax.bench.bench_scene`` (bake with 1 sun sample: the frames do not depend
+on it), the median of ``frames`` sun-moved frames after a compile call, ``frames`` chosen so a
+point takes about ``--budget-s`` of timed frames (at least 2). A configuration whose frame is
+estimated above ``--max-frame-s`` (60 s) from the cost per triangle x pixel measured so far is
+skipped and listed with its estimate. Writes ``docs/performance_scaling.png`` and ``.json``.
+
+    python benchmarks/scaling.py [--quick] [--json docs/performance_scaling.json] [--figure docs/performance_scaling.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+from relightjax.bake import BakeOptions
+from relightjax.bench import bench_scene, machine_info, scaled_scene, synthetic_scene, write_json
+from relightjax.demo import demo_scene_path
+from relightjax.scene import load_scene
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DOCS = os.path.join(os.path.dirname(HERE), "docs")
+
+PIXEL_MP = (0.1, 0.3, 1.0, 2.0)
+TRIANGLE_CONFIGS = ((1, 1), (1, 2), (3, 2), (3, 3), (2, 4), (6, 4), (5, 5), (5, 6))  # (spheres, subdivision)
+
+
+def log(s):
+    print(s, file=sys.stderr, flush=True)
+
+
+class Estimator:
+    """Predicts a frame's time from the cost per triangle x pixel of the largest scan-path
+    configuration measured so far (the per-frame test is linear in triangles, no culling)."""
+
+    def __init__(self):
+        self.ns_per_tri_px = None
+
+    def update(self, tris, px, ms):
+        if tris > 96:  # the scan path; the unrolled one (<= 96) is cheaper per triangle
+            self.ns_per_tri_px = ms * 1e6 / (tris * px)
+
+    def frame_s(self, tris, px):
+        return None if self.ns_per_tri_px is None else self.ns_per_tri_px * tris * px * 1e-9
+
+
+def measure(scene, label, est: Estimator, args) -> dict:
+    tris = scene.mesh.num_triangles
+    px = scene.camera.width * scene.camera.height
+    e = est.frame_s(tris, px)
+    row = {"label": label, "triangles": int(tris), "pixels": int(px), "width": scene.camera.width,
+           "height": scene.camera.height, "estimated_frame_s": e}
+    if e is not None and e > args.max_frame_s:
+        row["skipped"] = f"estimated {e:.0f} s per frame > {args.max_frame_s:.0f} s"
+        log(f"  {label}: {tris} triangles, {px / 1e6:.2f} MP: skipped ({row['skipped']})")
+        return row
+    frames = args.frames if e is None else int(np.clip(args.budget_s / max(e, 1e-4), 2, args.frames))
+    t0 = time.perf_counter()
+    res = bench_scene(scene, frames=frames, options=BakeOptions(sun_samples=1), cases=("sun_moved", "intensity_only"))
+    d = res["details"]
+    row.update({"frames": frames, "bake_s": res["bake_s"], "valid_pixels": res["valid_pixels"],
+                "frame_ms_sun_moved": res["frame_ms_sun_moved"], "frame_ms_sun_moved_min": d["sun_moved"]["min_ms"],
+                "compile_s_sun_moved": d["sun_moved"]["compile_s"],
+                "frame_ms_intensity_only": res["frame_ms_intensity_only"], "wall_s": time.perf_counter() - t0,
+                "ns_per_triangle_pixel": res["frame_ms_sun_moved"] * 1e6 / (tris * px)})
+    est.update(tris, px, res["frame_ms_sun_moved"])
+    log(f"  {label}: {tris} triangles, {px / 1e6:.2f} MP: {res['frame_ms_sun_moved']:.2f} ms sun moved, "
+        f"{res['frame_ms_intensity_only']:.2f} ms intensity only ({frames} frames, {row['wall_s']:.0f} s)")
+    return row
+
+
+def slope(rows, key):
+    """Least-squares slope of log(time) against log(key) over the measured rows."""
+    r = [x for x in rows if "frame_ms_sun_moved" in x]
+    if len(r) < 2:
+        return None
+    x = np.log([q[key] for q in r])
+    y = np.log([q["frame_ms_sun_moved"] for q in r])
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def figure(out: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4.2))
+    ax = axs[0]
+    for name, rows in out["pixels"].items():
+        r = [q for q in rows if "frame_ms_sun_moved" in q]
+        mp = np.array([q["pixels"] for q in r]) / 1e6
+        ms = np.array([q["frame_ms_sun_moved"] for q in r])
+        ax.loglog(mp, ms, "o-", label=f"{name} ({r[0]['triangles']} tris), slope {out['slopes']['pixels'][name]:.2f}")
+        ax.loglog(mp, ms[0] * mp / mp[0], ":", color="grey")
+    ax.axhline(10, color="r", lw=0.8, ls="--", label="target: 10 ms at 1 MP (< 100 tris)")
+    ax.set_xlabel("megapixels")
+    ax.set_ylabel("sun-moved frame (ms, median)")
+    ax.set_title("per-frame time vs pixels (dotted: linear)")
+    ax.legend(fontsize=8)
+    ax = axs[1]
+    r = [q for q in out["triangles"] if "frame_ms_sun_moved" in q]
+    T = np.array([q["triangles"] for q in r])
+    ms = np.array([q["frame_ms_sun_moved"] for q in r])
+    ax.loglog(T, ms, "o-", label=f"ground + icospheres, 0.3 MP, slope {out['slopes']['triangles']:.2f}")
+    ax.loglog(T, ms[-1] * T / T[-1], ":", color="grey", label="linear")
+    sk = [q for q in out["triangles"] if "skipped" in q and q.get("estimated_frame_s")]
+    if sk:
+        ax.loglog([q["triangles"] for q in sk], [q["estimated_frame_s"] * 1e3 for q in sk], "x", color="grey",
+                  label="skipped (estimate > 60 s)")
+    ax.set_xlabel("triangles")
+    ax.set_ylabel("sun-moved frame (ms, median)")
+    ax.set_title("per-frame time vs triangles (no acceleration yet)")
+    ax.legend(fontsize=8)
+    m = out["machine"]
+    fig.suptitle(f"relightjax per-frame relighting, {m['device']}, jax {m['jax_version']}, load {m['load_avg']}",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=20, help="most timed frames per point (default 20)")
+    ap.add_argument("--budget-s", type=float, default=20.0, help="timed seconds per point, about (default 20)")
+    ap.add_argument("--max-frame-s", type=float, default=60.0, help="skip points estimated above this per frame")
+    ap.add_argument("--quick", action="store_true", help="a smaller sweep (0.1/0.3 MP, up to ~10k triangles)")
+    ap.add_argument("--json", default=os.path.join(DOCS, "performance_scaling.json"))
+    ap.add_argument("--figure", default=os.path.join(DOCS, "performance_scaling.png"))
+    args = ap.parse_args(argv)
+    mps = PIXEL_MP[:2] if args.quick else PIXEL_MP
+    configs = TRIANGLE_CONFIGS[:5] if args.quick else TRIANGLE_CONFIGS
+    out = {"machine": machine_info(), "command": " ".join(["python"] + sys.argv), "pixels": {}, "triangles": []}
+    t0 = time.perf_counter()
+    demo = load_scene(demo_scene_path())
+    synth = synthetic_scene(3, 2)
+    for name, base in (("demo scene", demo), ("ground + 3 icospheres", synth)):
+        log(f"pixels, {name}:")
+        est = Estimator()
+        out["pixels"][name] = [measure(scaled_scene(base, mp), f"{mp} MP", est, args) for mp in mps]
+    log("triangles, 0.3 MP:")
+    est = Estimator()
+    for ns, sub in configs:
+        out["triangles"].append(measure(synthetic_scene(ns, sub), f"{ns} spheres x subdivision {sub}", est, args))
+    out["slopes"] = {"pixels": {k: slope(v, "pixels") for k, v in out["pixels"].items()},
+                     "triangles": slope([q for q in out["triangles"] if q["triangles"] > 96], "triangles")}
+    out["machine_after"] = machine_info()
+    out["wall_s"] = time.perf_counter() - t0
+    write_json(args.json, out)
+    figure(out, args.figure)
+    log(f"slopes (log time / log size): {out['slopes']}; wrote {args.json}, {args.figure}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
