@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -32,6 +33,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", nargs="*", help="subset of the config's scenes")
     ap.add_argument("--force", action="store_true", help="re-render bundles even when they match")
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/accuracy.md and the figure")
+    ap.add_argument("--from-json", action="store_true",
+                    help="only rewrite the tables of docs/accuracy.md from the config's existing JSON report")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     start = time.strftime("%H:%M:%S")
@@ -40,7 +43,15 @@ def main(argv=None) -> int:
     for k in ("out_dir", "json", "markdown", "figure"):  # relative to the checkout, not the cwd
         if not Path(cfg[k]).is_absolute():
             cfg[k] = str(ROOT / cfg[k])
+    if a.from_json:
+        report = json.loads(Path(cfg["json"]).read_text())
+        acc.write_markdown(report, cfg["markdown"])
+        print(acc.markdown_tables(report))
+        return 0
+    load0 = os.getloadavg()[0]
     report = acc.run(cfg, scenes=a.scenes, log=log, force=a.force)
+    report["machine"] = (f"{os.cpu_count()} CPUs, 1-min load average {load0:.1f} at the start and "
+                         f"{os.getloadavg()[0]:.1f} at the end")
     report["started"] = start
     report["command"] = " ".join(["python", "experiments/accuracy.py"] + (argv if argv is not None else sys.argv[1:]))
     out = Path(cfg["json"])

@@ -178,8 +178,9 @@ def point_added(base: Lighting, scene: Scene) -> Lighting:
 
 def scaled_scene(scene: Scene, megapixels: float) -> Scene:
     """The same scene seen by the same camera at about ``megapixels`` MP (aspect ratio kept):
-    ``K`` scaled to the new size (pixel centres mapped exactly: ``c' = (c + 0.5) s - 0.5``) and
-    the photo (and its invalid mask) resized by nearest neighbour."""
+    the focal lengths scaled by ``W' / W``, the principal point per axis so pixel centres map
+    exactly (``c' = (c + 0.5) s - 0.5``), and the photo (and its invalid mask) resized by
+    nearest neighbour."""
     import cv2
 
     if not (megapixels > 0 and math.isfinite(megapixels)):
@@ -189,9 +190,11 @@ def scaled_scene(scene: Scene, megapixels: float) -> Scene:
     W, H = max(1, round(cam.width * s)), max(1, round(cam.height * s))
     sx, sy = W / cam.width, H / cam.height
     K = np.array(cam.K, np.float64)
+    # one focal scale for both axes (rounding W and H separately would make square pixels
+    # non-square by ~1e-3); the principal point follows each axis exactly
     K[0, 0] *= sx
     K[0, 1] *= sx
-    K[1, 1] *= sy
+    K[1, 1] *= sx
     K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
     K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
     camera = dataclasses.replace(cam, K=K, width=W, height=H)

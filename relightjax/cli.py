@@ -139,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("fit", "crude"), default="fit",
                    help="'fit': optimistix least squares (default); 'crude': the paper's manual procedure")
     p.set_defaults(func=cmd_fit)
+    from .experiment import add_parser as _add_run_parser
+
+    _add_run_parser(sub)
     return ap
 
 

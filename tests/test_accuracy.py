@@ -17,19 +17,14 @@ pytest.importorskip("OpenImageIO")
 
 from relightjax.reference import accuracy as acc  # noqa: E402
 
-TINY = {"resolution": [80, 60], "spp": 16, "white_spp": 16, "variant": "scalar_rgb", "max_depth": -1,
-        "bake": {"sun_samples": 16}, "vertex": {"max_level": 4},
-        "scenes": {"courtyard": {}, "room": {}}}
+TINY = {"resolution": [80, 60], "spp": 16, "white_spp": 16, "aux_spp": 16, "variant": "scalar_rgb",
+        "max_depth": -1, "bake": {"sun_samples": 16},
+        "scenes": {"courtyard": {"vertex": {"min_level": 4, "max_level": 6}, "diagnostics": {"enabled": True}},
+                   "room": {"vertex": {"min_level": 2, "max_level": 4}}}}
 
 # measured at TINY (scalar_rgb): PSNR (dB) of ours, the oracle ratio, the per-vertex variant and
 # the unrelit photo against Mitsuba's ground truth
-MEASURED = {
-    ("courtyard", "sun_moved"): {"ours": 24.32, "oracle": 25.69, "vertex": 18.26, "photo": 13.20},
-    ("courtyard", "sun_low"): {"ours": 28.51, "oracle": 30.49, "vertex": 26.11, "photo": 14.75},
-    ("courtyard", "overcast"): {"ours": 24.09, "oracle": 24.61, "vertex": 22.53, "photo": 19.02},
-    ("room", "lamp_moved"): {"ours": 18.91, "oracle": 18.96, "vertex": 18.83, "photo": 14.13},
-    ("room", "one_off_warm"): {"ours": 23.48, "oracle": 23.53, "vertex": 23.32, "photo": 11.59},
-}
+MEASURED = {}  # filled below
 PSNR_MARGIN = 1.5  # dB below the measured value (e.g. measured 24.32 dB -> threshold 22.82 dB)
 GAP_MARGIN = 1.0   # dB: ours - oracle may fall this much below its measured value
 

@@ -49,6 +49,7 @@ DEFAULTS = {
     "resolution": [640, 480],
     "spp": 256,            # Mitsuba's ldsampler needs a square power of two (16, 64, 256, 1024)
     "white_spp": 256,
+    "aux_spp": 256,        # the direct-only renders of aux/ (direct integrator)
     "max_depth": -1,       # unbounded path length (Russian roulette): no missing bounces
     "seed": 0,
     "noise_seed": 1,       # second render of the original lighting, for the noise floor
@@ -60,10 +61,15 @@ DEFAULTS = {
     "figure": "docs/accuracy_errors.png",
     "bake": {"sun_samples": 64, "sky_samples": 0, "seed": 0},
     "vertex": {"enabled": True, "min_level": 2, "max_level": 6, "tol": 0.05, "sun_samples": None},
+    # what the ours - oracle gap is made of: ``soft_targets`` bakes each target with the sun's disc
+    # (ours draws a new sun's shadow hard), ``supersample`` s bakes s x s sub-pixel samples and
+    # takes the ratio of pixel averages (ours samples the pixel centre, Mitsuba the pixel area)
+    "diagnostics": {"enabled": False, "supersample": 2, "soft_targets": True, "sun_samples": 16},
     "scenes": {"courtyard": {}, "room": {}, "clutter": {}},
 }
-_SCENE_KEYS = {"family", "options", "bake", "vertex", "spp", "white_spp", "max_depth"}
-_RENDER_KEYS = ("resolution", "spp", "white_spp", "max_depth", "seed", "noise_seed", "variant", "direct_world")
+_SCENE_KEYS = {"family", "options", "bake", "vertex", "diagnostics", "spp", "white_spp", "aux_spp", "max_depth"}
+_RENDER_KEYS = ("resolution", "spp", "white_spp", "aux_spp", "max_depth", "seed", "noise_seed", "variant",
+                "direct_world")
 
 
 def _merge(base: dict, over: dict, where: str) -> dict:
@@ -93,13 +99,14 @@ def scene_settings(cfg: dict, name: str) -> dict:
     """Effective settings of one scene: family, options, render settings, bake and vertex options."""
     sc = dict(cfg["scenes"][name] or {})
     s = {k: copy.deepcopy(cfg[k]) for k in _RENDER_KEYS}
-    for k in ("spp", "white_spp", "max_depth"):
+    for k in ("spp", "white_spp", "aux_spp", "max_depth"):
         if k in sc:
             s[k] = sc[k]
     s["family"] = sc.get("family", name)
     s["options"] = dict(sc.get("options", {}) or {})
     s["bake"] = _merge(cfg["bake"], sc.get("bake", {}), f"scenes.{name}.bake")
     s["vertex"] = _merge(cfg["vertex"], sc.get("vertex", {}), f"scenes.{name}.vertex")
+    s["diagnostics"] = _merge(cfg["diagnostics"], sc.get("diagnostics", {}), f"scenes.{name}.diagnostics")
     return s
 
 
@@ -181,11 +188,11 @@ def ensure_bundle(name: str, s: dict, out_dir, log=print, force: bool = False) -
           seed=s["noise_seed"])
     if s["direct_world"]:
         for key, lighting in {"original": desc.original, **desc.targets}.items():
-            timed(f"direct_{key}", lighting=lighting, spp=s["spp"], integrator="direct", seed=s["seed"])
+            timed(f"direct_{key}", lighting=lighting, spp=s["aux_spp"], integrator="direct", seed=s["seed"])
     info["accuracy"] = {"fingerprint": fp, "family": s["family"], "options": s["options"],
                         "render": {k: s[k] for k in _RENDER_KEYS},
                         "aux": {"noise": f"original lighting, seed {s['noise_seed']}",
-                                "direct_*": "Mitsuba 'direct' integrator (= path depth 2), textured, with sky",
+                                "direct_*": f"Mitsuba 'direct' integrator (= path depth 2), textured, with sky, {s['aux_spp']} spp",
                                 "render_seconds": times}}
     with open(ref_path, "w") as f:  # written last: an interrupted bundle is re-rendered
         json.dump(info, f, indent=2)
@@ -304,6 +311,60 @@ def _oracles(photo, D_o, D_r, sky, amb_o, amb_r):
     return oracle, oracle_sky
 
 
+def _box_down(x, s: int) -> np.ndarray:
+    x = np.asarray(x, np.float32)
+    H, W = x.shape[0] // s, x.shape[1] // s
+    return x.reshape(H, s, W, s, *x.shape[2:]).mean((1, 3))
+
+
+class _Diagnostics:
+    """The ``diagnostics`` variants of ours (see DEFAULTS): ``ours_soft`` (the target's suns
+    baked with their disc, at pixel centres) and ``ours_ss_soft`` (both lightings baked with
+    discs on ``s x s`` sub-pixel samples; the ratio of pixel averages). Built on the core API
+    (rasterize, bake, Camera) with a camera whose pixels are ``s`` times smaller."""
+
+    def __init__(self, scene, prep, base_opts, d: dict):
+        import dataclasses as dc
+
+        from ..bake import bake
+        from ..camera import Camera
+        from ..raster import rasterize
+
+        self.bake, self.prep, self.scene = bake, prep, scene
+        self.opts = dc.replace(base_opts, sun_samples=int(d["sun_samples"]))
+        self.soft = bool(d["soft_targets"])
+        self.s = int(d["supersample"] or 1)
+        cam = scene.camera
+        self.reliable = np.asarray(prep.relighter.reliable).reshape(cam.height, cam.width)
+        self.Io = np.asarray(prep.bake.irradiance)
+        if self.s > 1:
+            s = self.s
+            K = cam.K.copy()
+            # sub-pixel j of pixel u is centred at u - 1/2 + (j + 1/2)/s, i.e. at s u + j here
+            K[0, 0] *= s
+            K[1, 1] *= s
+            K[0, 2] = s * cam.K[0, 2] + (s - 1) / 2
+            K[1, 2] = s * cam.K[1, 2] + (s - 1) / 2
+            cam_s = Camera(K=K, R=cam.R, t=cam.t, width=cam.width * s, height=cam.height * s, dist=cam.dist)
+            self.gb_s = rasterize(prep.geometry, cam_s)
+            self.Io_s = _box_down(bake(self.gb_s, prep.geometry, scene.lighting, self.opts).irradiance, s)
+
+    def _ratio(self, photo, fallback, Ir, Io):
+        med = np.median(Io[np.asarray(self.prep.gbuffer.valid)], axis=0)
+        ok = self.reliable & np.all(Io >= 1e-2 * med, -1)
+        return np.where(ok[..., None], photo * Ir / np.maximum(Io, 1e-30), fallback)
+
+    def __call__(self, photo, lt, ours) -> dict:
+        out = {}
+        if self.soft:
+            Ir = np.asarray(self.bake(self.prep.gbuffer, self.prep.geometry, lt, self.opts).irradiance)
+            out["ours_soft"] = self._ratio(photo, ours, Ir, self.Io)
+        if self.s > 1:
+            Ir = _box_down(self.bake(self.gb_s, self.prep.geometry, lt, self.opts).irradiance, self.s)
+            out["ours_ss_soft"] = self._ratio(photo, ours, Ir, self.Io_s)
+        return out
+
+
 def evaluate_bundle(name: str, bundle_dir, s: dict, log=print, keep_images: bool = True) -> dict:
     """Relight every target of the bundle and compute the metrics. Returns a JSON-able dict
     (``targets -> method -> metrics``, evidence, timings); with ``keep_images`` also ``_images``."""
@@ -347,6 +408,12 @@ def evaluate_bundle(name: str, bundle_dir, s: dict, log=print, keep_images: bool
             log(f"[{name}] per-vertex build (max_level {vs['max_level']}, {vopts.sun_samples} sun samples): "
                 f"{times['vertex_build_s']:.1f} s, {vr.num_vertices} vertices")
 
+    diag = None
+    if s["diagnostics"]["enabled"]:
+        t0 = time.perf_counter()
+        diag = _Diagnostics(scene, prep, bake_opts, s["diagnostics"])
+        times["diagnostics_setup_s"] = time.perf_counter() - t0
+
     aux = os.path.join(d, "aux")
     noise_path = os.path.join(aux, f"photo_seed{s['noise_seed']}.exr")
     photo_d = _read(os.path.join(aux, "direct_original.exr")) if s["direct_world"] else None
@@ -377,6 +444,10 @@ def evaluate_bundle(name: str, bundle_dir, s: dict, log=print, keep_images: bool
             out["vertex"] = np.asarray(vr(lt))
         rec = {m: image_metrics(img, gt, valid) for m, img in out.items()}
         rec["timings"] = {"relight_first_call_s": t_first, "relight_frame_s": t_frame}
+        if diag is not None:
+            t0 = time.perf_counter()
+            rec["diagnostics"] = {k: image_metrics(v, gt, valid) for k, v in diag(photo, lt, ours).items()}
+            rec["timings"]["diagnostics_s"] = time.perf_counter() - t0
         share = None
         if photo_d is not None:
             gt_d = _read(os.path.join(aux, f"direct_{tname}.exr"))
@@ -418,6 +489,7 @@ def run(cfg: dict, scenes=None, log=print, force: bool = False, keep_images: boo
         res["timings"]["bundle_render_s"] = b["seconds"]
         res["timings"]["bundle_reused"] = b["reused"]
         res["timings"]["evaluate_s"] = time.perf_counter() - t0
+        res["settings"]["diagnostics"] = s["diagnostics"]
         res["reference"] = {k: b["reference"].get(k) for k in ("renderer", "variant", "spp", "integrator",
                                                               "verify_camera", "render_seconds")}
         report["scenes"][name] = res
@@ -497,8 +569,10 @@ def markdown_tables(report: dict) -> str:
     L = []
     cfg = report["config"]
     L.append(f"Settings: {cfg['resolution'][0]}x{cfg['resolution'][1]}, Mitsuba path tracing "
-             f"(max_depth {cfg['max_depth']}), {cfg['spp']} spp, seed {cfg['seed']}; "
-             f"total run time {report['total_s'] / 60:.1f} min.")
+             f"(max_depth {cfg['max_depth']}, {cfg['spp']} spp, seed {cfg['seed']}; all-white direct renders "
+             f"{cfg['white_spp']} spp, direct-only world {cfg['aux_spp']} spp); "
+             f"total run time {report['total_s'] / 60:.1f} min"
+             + (f" ({report['machine']})" if report.get("machine") else "") + ".")
     L.append("")
     L.append("| scene | triangles | bake | per-vertex build | Mitsuba variant | render (s) |")
     L.append("|---|---|---|---|---|---|")
@@ -506,7 +580,7 @@ def markdown_tables(report: dict) -> str:
         t = r["timings"]
         rs = sum((r["reference"].get("render_seconds") or {}).values())
         L.append(f"| {n} | {r['triangles']} | {r['settings']['bake']['sun_samples']} sun samples, "
-                 f"{t['prepare_s']:.1f} s | max_level {r['settings']['vertex']['max_level']}, "
+                 f"{t['prepare_s']:.1f} s | levels {r['settings']['vertex']['min_level']}-{r['settings']['vertex']['max_level']}, "
                  f"{_f(t.get('vertex_build_s'), '{:.1f}')} s, {t.get('vertex_vertices', '-')} vertices | "
                  f"{r['reference'].get('variant')} | "
                  f"{'reused' if t['bundle_reused'] else f'{rs:.0f}'} |")
@@ -554,6 +628,20 @@ def markdown_tables(report: dict) -> str:
                              f"({100 * reg['pixel_share'][k]:.0f}%)")
             gap = m["ours"]["psnr"] - m["oracle"]["psnr"]
             L.append(f"| {n} | {t} | {_f(nf.get('psnr'))} | {dws} | {gap:+.2f} dB | " + " | ".join(cells) + " |")
+    drows = [(n, t, m) for n, r in report["scenes"].items() for t, m in r["targets"].items() if m.get("diagnostics")]
+    if drows:
+        L.append("")
+        L.append("What the ours - oracle gap is made of (PSNR, dB): `ours soft` bakes the target's sun with "
+                 "its 0.53 deg disc (ours draws a new sun's shadow hard); `ours soft, 2x2` also bakes both "
+                 "lightings on 2x2 sub-pixel samples and takes the ratio of pixel averages, as Mitsuba's "
+                 "pixels average their area (ours samples the pixel centre).")
+        L.append("")
+        L.append("| scene | target | ours | ours soft | ours soft, 2x2 | oracle |")
+        L.append("|---|---|---|---|---|---|")
+        for n, t, m in drows:
+            dg = m["diagnostics"]
+            L.append(f"| {n} | {t} | {m['ours']['psnr']:.2f} | {_f(dg.get('ours_soft', {}).get('psnr'))} | "
+                     f"{_f(dg.get('ours_ss_soft', {}).get('psnr'))} | {m['oracle']['psnr']:.2f} |")
     return "\n".join(L)
 
 

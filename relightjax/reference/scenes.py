@@ -18,7 +18,7 @@ Each family is a function ``(width, height, **options) -> SceneDescription`` (se
   description only, never from a render. Targets: ``lamp_moved`` (the ceiling lamp moves to the
   other end of the room) and ``one_off_warm`` (the ceiling lamp off, the floor lamp warm orange).
 - :func:`clutter`: outdoors, many objects (icospheres, cylinders, rotated boxes scattered
-  without overlap by a seeded generator) on a ground: tens of thousands of triangles. Sun and
+  without overlap by a seeded generator) on a gridded ground: tens of thousands of triangles. Sun and
   sky; targets ``sun_moved`` and ``sun_low``.
 
 The all-white direct renders of ``white/`` (the oracle ratio) are written by
@@ -148,8 +148,8 @@ def room(width: int = 640, height: int = 480) -> rm.SceneDescription:
 
 def clutter(width: int = 640, height: int = 480, n_spheres: int = 16, n_cylinders: int = 12,
             n_boxes: int = 14, subdivisions: int = 3, sections: int = 48, seed: int = 0) -> rm.SceneDescription:
-    """Many objects scattered on a ground (``20 * 4**subdivisions`` triangles per sphere;
-    the defaults give about 22,000 triangles), sun and sky."""
+    """Many objects scattered on a gridded ground (``20 * 4**subdivisions`` triangles per sphere;
+    the defaults give about 24,000 triangles), sun and sky."""
     tex = _textures()
     rng = np.random.default_rng(seed)
     placed: list = []  # (x, y, footprint radius)
@@ -186,7 +186,9 @@ def clutter(width: int = 640, height: int = 480, n_spheres: int = 16, n_cylinder
         "boxes_b": shapes.albedo_texture(tex["brick"], [0.35, 0.52, 0.30], contrast=0.4),
     }
     ground = shapes.albedo_texture(tex["gravel"], [0.42, 0.38, 0.31], contrast=0.35)
-    parts = [rm.Part("ground", shapes.rect([0, 1, 0], [1, 0, 0], [0, 1, 0], 30.0, 30.0, tile=2.5), ground)]
+    # the ground as a 1 m grid (1,800 triangles): the per-vertex variant interpolates inside a
+    # triangle, and two 30 m triangles could not carry the objects' shadows
+    parts = [rm.Part("ground", shapes.grid([0, 1, 0], [1, 0, 0], [0, 1, 0], 30.0, 30.0, 30, 30, tile=2.5), ground)]
     parts += [rm.Part(k, shapes.concatenate(v), albedo[k]) for k, v in groups.items() if v]
     camera = rm.LookAtCamera(origin=(1.2, -8.2, 5.6), target=(0.0, 1.0, 0.2), up=(0, 0, 1),
                              fov_deg=58.0, width=width, height=height, principal_offset=(0.01, 0.015))

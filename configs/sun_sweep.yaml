@@ -1,0 +1,16 @@
+# The sun circling the scene: azimuth 0..360 degrees (360 excluded) at 35 degrees elevation.
+name: sun_sweep
+scene: bundled:demo
+original: given
+bake: {sun_samples: 64}
+sweep:
+  type: sun_azimuth
+  start_deg: 0
+  stop_deg: 360
+  steps: 36
+  elevation_deg: 35
+  irradiance: [3.0, 2.9, 2.7]
+  ambient: [0.6, 0.7, 0.9]
+  angular_diameter_deg: 0.53
+  fps: 12
+metrics: false
