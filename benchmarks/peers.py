@@ -5,7 +5,8 @@ On one scene and one sun-moved frame (the scene's sun turned 20 degrees, see
 
 (i)   ours, shadow test alone: ``relightjax.irradiance.sun_term`` jitted on the Relighter's
       ``surf`` (every G-buffer pixel, offset origins, own triangle skipped), and ours, the whole
-      sun-moved frame and the intensity-only frame (``relightjax bench``);
+      sun-moved frame and the intensity-only frame (``relightjax bench``); also the same frame
+      function compiled with ``jax.jit`` instead of ``eqx.filter_jit`` (``ours_plain_jit``);
 (ii)  trimesh + Embree: ``trimesh.Trimesh(...).ray.intersects_any`` (the embreex intersector,
       asserted) on the same offset origins and direction, for the valid pixels; and embreex's
       ``OCCLUDED`` query called directly (origins pre-transformed: Embree's kernel without
@@ -73,6 +74,24 @@ def ours_shadow(r, d, frames):
     t = time_calls(lambda: _sun(r.surf, dj, r.geom), frames)
     occ = np.asarray(_occ(r.surf.position, dj, r.geom, r.surf.tri))
     return t, occ
+
+
+def ours_plain_jit(r, lights, frames):
+    """The Relighter's frame function compiled with ``jax.jit`` instead of ``eqx.filter_jit``
+    (equinox adds a marker output, after which XLA:CPU no longer writes the ``(H, W, 3)`` result
+    in place but transposes and copies it: a measurement for a possible core change)."""
+    from relightjax import relight as rl
+
+    raw = getattr(getattr(rl, "_relight", None), "__wrapped__", None)
+    if raw is None:
+        return {"skipped": "relightjax.relight._relight is no longer an eqx.filter_jit function"}
+    f = jax.jit(raw, static_argnums=2)
+    out = {}
+    for case in ("sun_moved", "intensity_only"):
+        L = lights[case]
+        same = bool(np.array_equal(np.asarray(f(r, L, False)), np.asarray(r(L))))
+        out[case] = {**time_calls(lambda: f(r, L, False), frames), "equal_to_relighter": same}
+    return out
 
 
 # ------------------------------------------------------------------------------ (ii) Embree
@@ -165,8 +184,8 @@ def numpy_peer(r, d, valid, occ_ours, frames):
 
 # ------------------------------------------------------------------------------- (iv) Mitsuba
 def look_at_camera(cam):
-    """The Mitsuba look-at camera equal to an OpenCV :class:`~relightjax.camera.Camera` (square
-    pixels, no skew, no distortion: otherwise a SceneError-free ``None``)."""
+    """The Mitsuba look-at camera equal to an OpenCV :class:`~relightjax.camera.Camera`, or
+    ``None`` when there is none (distortion, skew or non-square pixels)."""
     from relightjax.reference.mitsuba import LookAtCamera
 
     K = cam.K
@@ -304,6 +323,12 @@ def run_peers(args) -> dict:
     t, occ = ours_shadow(r, d, args.frames)
     out["ours_shadow"] = t
     log(f"ours shadow test alone: {t['median_ms']:.2f} ms")
+    out["ours_plain_jit"] = ({"skipped": "--no-plain-jit"} if args.no_plain_jit
+                             else ours_plain_jit(r, lights, args.frames))
+    if "sun_moved" in out["ours_plain_jit"]:
+        pj = out["ours_plain_jit"]
+        log(f"ours through jax.jit: frame {pj['sun_moved']['median_ms']:.2f} ms, "
+            f"intensity-only {pj['intensity_only']['median_ms']:.2f} ms")
     out["embree"] = embree_peer(r, d, valid, occ, args.frames)
     log(f"embree: {out['embree']['intersects_any']['median_ms']:.2f} ms")
     out["numpy"] = numpy_peer(r, d, valid, occ, args.frames)
@@ -332,12 +357,16 @@ def run_peers(args) -> dict:
         "embree_intersects_any_over_ours_shadow": out["embree"]["intersects_any"]["median_ms"] / ours_sh,
         "embree_occluded_direct_over_ours_shadow": out["embree"]["occluded_direct"]["median_ms"] / ours_sh,
         "embree_intersects_any_over_ours_frame": out["embree"]["intersects_any"]["median_ms"] / ours_frame,
+        "embree_occluded_direct_over_ours_frame": out["embree"]["occluded_direct"]["median_ms"] / ours_frame,
         "numpy_over_ours_shadow": out["numpy"]["median_ms"] / ours_sh,
         "intensity_only_over_floor": res["frame_ms_intensity_only"] / out["bandwidth_floor"]["floor_ms"],
         "intensity_only_over_floor_as_formulated":
             res["frame_ms_intensity_only"] / out["bandwidth_floor"]["floor_ms_as_formulated"],
         "intensity_only_over_floor_dram": res["frame_ms_intensity_only"] / out["bandwidth_floor"]["floor_ms_dram"],
     }
+    if "intensity_only" in out["ours_plain_jit"]:
+        ratios["intensity_only_plain_jit_over_floor"] = (out["ours_plain_jit"]["intensity_only"]["median_ms"]
+                                                         / out["bandwidth_floor"]["floor_ms"])
     if "median_ms" in out["mitsuba"]:
         ratios["mitsuba_over_ours_frame"] = out["mitsuba"]["median_ms"] / ours_frame
     out["ratios_peer_over_ours"] = ratios
@@ -352,7 +381,11 @@ def print_table(o: dict, file=sys.stdout) -> None:
           f"{ours['triangles']} triangles; {o['machine']['device']}, load {o['machine']['load_avg']}", file=file)
     rows = [("ours: whole sun-moved frame", ours["frame_ms_sun_moved"], None),
             ("ours: shadow test alone (sun_term)", o["ours_shadow"]["median_ms"], None),
-            ("ours: intensity-only frame", ours["frame_ms_intensity_only"], None),
+            ("ours: intensity-only frame", ours["frame_ms_intensity_only"], None)]
+    if "sun_moved" in o["ours_plain_jit"]:
+        rows += [("ours via jax.jit: sun-moved frame", o["ours_plain_jit"]["sun_moved"]["median_ms"], None),
+                 ("ours via jax.jit: intensity-only frame", o["ours_plain_jit"]["intensity_only"]["median_ms"], None)]
+    rows += [
             ("trimesh+Embree intersects_any", o["embree"]["intersects_any"]["median_ms"],
              o["ratios_peer_over_ours"]["embree_intersects_any_over_ours_shadow"]),
             ("embreex OCCLUDED direct", o["embree"]["occluded_direct"]["median_ms"],
@@ -366,7 +399,7 @@ def print_table(o: dict, file=sys.stdout) -> None:
     rows.append(("bandwidth floor, intensity-only frame", bf["floor_ms"],
                  1 / o["ratios_peer_over_ours"]["intensity_only_over_floor"]))
     for name, ms, ratio in rows:
-        print(f"{name:45s} {ms:10.2f} ms" + ("" if ratio is None else f"   peer/ours {ratio:7.2f}"), file=file)
+        print(f"{name:45s} {ms:10.2f} ms" + ("" if ratio is None else f"   peer/ours {ratio:8.3g}"), file=file)
     if "skipped" in o["mitsuba"]:
         print(f"Mitsuba skipped: {o['mitsuba']['skipped']}", file=file)
 
@@ -381,6 +414,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sun-samples", type=int, default=1,
                     help="sun samples of the bake (default 1: the timed frames do not depend on it)")
     ap.add_argument("--no-mitsuba", action="store_true")
+    ap.add_argument("--no-plain-jit", action="store_true", help="skip the jax.jit variant of our frame")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
     out = run_peers(args)

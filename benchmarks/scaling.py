@@ -10,7 +10,8 @@ Each point: ``relightjax.bench.bench_scene`` (bake with 1 sun sample: the frames
 on it), the median of ``frames`` sun-moved frames after a compile call, ``frames`` chosen so a
 point takes about ``--budget-s`` of timed frames (at least 2). A configuration whose frame is
 estimated above ``--max-frame-s`` (60 s) from the cost per triangle x pixel measured so far is
-skipped and listed with its estimate. Writes ``docs/performance_scaling.png`` and ``.json``.
+skipped and listed with its estimate. Also the shadow test alone at an even and an odd pixel
+count (``odd_n``: XLA:CPU is several times slower for an odd count). Writes ``docs/performance_scaling.png`` and ``.json``.
 
     python benchmarks/scaling.py [--quick] [--json docs/performance_scaling.json] [--figure docs/performance_scaling.png]
 """
@@ -78,6 +79,33 @@ def measure(scene, label, est: Estimator, args) -> dict:
     log(f"  {label}: {tris} triangles, {px / 1e6:.2f} MP: {res['frame_ms_sun_moved']:.2f} ms sun moved, "
         f"{res['frame_ms_intensity_only']:.2f} ms intensity only ({frames} frames, {row['wall_s']:.0f} s)")
     return row
+
+
+def odd_n_check(frames: int) -> dict:
+    """The shadow test alone (``sun_term`` jitted) on the demo scene's 1 MP G-buffer samples,
+    sliced to N, N - 1, N - 2, N - 3 points (N even): XLA:CPU is several times slower when the
+    pixel count is odd."""
+    import jax
+    import jax.numpy as jnp
+
+    from relightjax.bench import time_calls
+    from relightjax.irradiance import Surface, sun_term
+
+    res = bench_scene(scaled_scene(load_scene(demo_scene_path()), 1.0), frames=1,
+                      options=BakeOptions(sun_samples=1), cases=())
+    r = res["_prepared"].relighter
+    d = res["_lightings"]["sun_moved"].sun_direction[0]
+    sj = jax.jit(sun_term)
+    N = r.surf.size
+    rows = []
+    for n in (N, N - 1, N - 2, N - 3):
+        s = r.surf
+        sub = Surface(jnp.array(s.position[:, :n]), jnp.array(s.normal[:, :n]), jnp.array(s.tri[:n]),
+                      jnp.array(s.valid[:n]))
+        t = time_calls(lambda: sj(sub, d, r.geom), frames)
+        rows.append({"points": int(n), "odd": bool(n % 2), "shadow_ms": t["median_ms"], "min_ms": t["min_ms"]})
+        log(f"  shadow test alone, {n} points ({'odd' if n % 2 else 'even'}): {t['median_ms']:.2f} ms")
+    return {"rows": rows, "triangles": int(r.geom.num_triangles)}
 
 
 def slope(rows, key):
@@ -154,6 +182,8 @@ def main(argv=None) -> int:
     est = Estimator()
     for ns, sub in configs:
         out["triangles"].append(measure(synthetic_scene(ns, sub), f"{ns} spheres x subdivision {sub}", est, args))
+    log("odd pixel counts, demo scene at 1 MP:")
+    out["odd_n"] = odd_n_check(args.frames)
     out["slopes"] = {"pixels": {k: slope(v, "pixels") for k, v in out["pixels"].items()},
                      "triangles": slope([q for q in out["triangles"] if q["triangles"] > 96], "triangles")}
     out["machine_after"] = machine_info()

@@ -45,3 +45,6 @@ scenes:
     # a pixel wide at this scale, so 16 samples lose nothing visible.
     bake: {sun_samples: 16}
     vertex: {sun_samples: 4}
+    # off by default (3 more minutes: 2x2 bakes of 24k triangles); run them with
+    # python experiments/accuracy.py --scenes clutter --diagnostics --no-vertex --no-docs --json outputs/accuracy/clutter_diagnostics.json
+    diagnostics: {enabled: false, sun_samples: 4}

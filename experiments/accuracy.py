@@ -35,11 +35,23 @@ def main(argv=None) -> int:
     ap.add_argument("--no-docs", action="store_true", help="do not touch docs/accuracy.md and the figure")
     ap.add_argument("--from-json", action="store_true",
                     help="only rewrite the tables of docs/accuracy.md from the config's existing JSON report")
+    ap.add_argument("--diagnostics", action="store_true",
+                    help="enable the gap diagnostics (soft target shadows, 2x2 pixels) for every chosen scene")
+    ap.add_argument("--no-vertex", action="store_true", help="skip the per-vertex variant")
+    ap.add_argument("--json", help="write the JSON report here instead of the config's path")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     start = time.strftime("%H:%M:%S")
     log = lambda m: print(f"{time.perf_counter() - t0:7.1f}s {m}", flush=True)
     cfg = acc.load_config(a.config)
+    if a.json:
+        cfg["json"] = a.json
+    for name, sc in cfg["scenes"].items():
+        sc = cfg["scenes"][name] = dict(sc or {})
+        if a.diagnostics:
+            sc["diagnostics"] = dict(sc.get("diagnostics") or {}, enabled=True)
+        if a.no_vertex:
+            sc["vertex"] = dict(sc.get("vertex") or {}, enabled=False)
     for k in ("out_dir", "json", "markdown", "figure"):  # relative to the checkout, not the cwd
         if not Path(cfg[k]).is_absolute():
             cfg[k] = str(ROOT / cfg[k])

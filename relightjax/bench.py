@@ -176,18 +176,20 @@ def point_added(base: Lighting, scene: Scene) -> Lighting:
 # Scenes for the benchmarks
 # ----------------------------------------------------------------------------------------------
 
-def scaled_scene(scene: Scene, megapixels: float) -> Scene:
+def scaled_scene(scene: Scene, megapixels: float, even: bool = True) -> Scene:
     """The same scene seen by the same camera at about ``megapixels`` MP (aspect ratio kept):
     the focal lengths scaled by ``W' / W``, the principal point per axis so pixel centres map
     exactly (``c' = (c + 0.5) s - 0.5``), and the photo (and its invalid mask) resized by
-    nearest neighbour."""
+    nearest neighbour. ``even``: round width and height to even numbers, as camera sensors do
+    (an odd pixel count makes XLA:CPU's shadow test 5-10x slower: ``docs/performance.md``)."""
     import cv2
 
     if not (megapixels > 0 and math.isfinite(megapixels)):
         raise SceneError(f"expected a positive size in megapixels, got {megapixels!r}", key="--scale-mp")
     cam = scene.camera
     s = math.sqrt(megapixels * 1e6 / (cam.width * cam.height))
-    W, H = max(1, round(cam.width * s)), max(1, round(cam.height * s))
+    q = 2 if even else 1
+    W, H = max(q, q * round(cam.width * s / q)), max(q, q * round(cam.height * s / q))
     sx, sy = W / cam.width, H / cam.height
     K = np.array(cam.K, np.float64)
     # one focal scale for both axes (rounding W and H separately would make square pixels
@@ -211,7 +213,6 @@ def synthetic_scene(n_spheres: int, subdivisions: int, width: int = 640, height:
     import trimesh
 
     from .camera import Camera
-    from .lights import Lighting
     from .mesh import Mesh
 
     V = [np.array([[-4, -4, 0], [4, -4, 0], [4, 4, 0], [-4, 4, 0]], np.float64)]
@@ -383,3 +384,23 @@ def add_parser(subparsers) -> None:
     p.add_argument("--scale-mp", type=float, default=None,
                    help="rerun at about this many megapixels (camera K scaled, photo resized)")
     p.set_defaults(func=run_bench_cli)
+
+
+def main(argv=None) -> int:
+    """``python -m relightjax.bench SCENE.yaml ...``: the same as ``relightjax bench``."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m relightjax.bench")
+    sub = ap.add_subparsers(dest="command")
+    add_parser(sub)
+    args = ap.parse_args(["bench", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return args.func(args)
+    except SceneError as e:
+        print(f"relightjax: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -142,6 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .experiment import add_parser as _add_run_parser
 
     _add_run_parser(sub)
+    from .bench import add_parser as _add_bench_parser
+
+    _add_bench_parser(sub)
     return ap
 
 

@@ -24,6 +24,8 @@ Policy (documented in ``docs/method.md`` and tested):
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -157,7 +159,10 @@ class Relighter(eqx.Module):
         return combine(lighting.ambient, self.sky, lighting.sun_irradiance, st, lighting.point_intensity, pt)
 
 
-@eqx.filter_jit
+# plain jax.jit (the Relighter and Lighting are pytrees with their static parts marked): with
+# eqx.filter_jit, XLA:CPU wrote the (H, W, 3) output through a transposed layout and an extra
+# copy, 3x the intensity-only frame time at 1 MP (benchmarks/peers.py measures both)
+@functools.partial(jax.jit, static_argnames=("return_aux",))
 def _relight(r: Relighter, lighting: Lighting, return_aux: bool):
     H, W = r.shape
     img = lambda x: jnp.moveaxis(x.reshape(3, H, W), 0, -1)  # (3, N) -> (H, W, 3), fused

@@ -2,7 +2,7 @@
 scenes against Mitsuba's own render of each target, so a regression in accuracy fails CI.
 
 80x60 pixels, 16 spp, Mitsuba's ``scalar_rgb`` variant (no LLVM needed), the courtyard (sun and
-sky) and the room (two lamps, strong interreflection). Thresholds are the numbers measured at
+sky; with the gap diagnostics) and the room (two lamps, strong interreflection). Thresholds are the numbers measured at
 this size (2026-12-14, stated next to each) minus a margin; at 16 spp Monte Carlo noise is a
 large part of the error (the room's noise floor - two renders of the same image - is 18.9 dB),
 so these are regression bounds, not the accuracy claims of docs/accuracy.md (640x480, 256 spp).
@@ -24,7 +24,13 @@ TINY = {"resolution": [80, 60], "spp": 16, "white_spp": 16, "aux_spp": 16, "vari
 
 # measured at TINY (scalar_rgb): PSNR (dB) of ours, the oracle ratio, the per-vertex variant and
 # the unrelit photo against Mitsuba's ground truth
-MEASURED = {}  # filled below
+MEASURED = {
+    ("courtyard", "sun_moved"): {"ours": 24.32, "oracle": 25.69, "vertex": 22.02, "photo": 13.20},
+    ("courtyard", "sun_low"): {"ours": 28.51, "oracle": 30.49, "vertex": 27.96, "photo": 14.75},
+    ("courtyard", "overcast"): {"ours": 24.09, "oracle": 24.61, "vertex": 23.81, "photo": 19.02},
+    ("room", "lamp_moved"): {"ours": 18.91, "oracle": 18.96, "vertex": 18.83, "photo": 14.13},
+    ("room", "one_off_warm"): {"ours": 23.48, "oracle": 23.53, "vertex": 23.32, "photo": 11.59},
+}
 PSNR_MARGIN = 1.5  # dB below the measured value (e.g. measured 24.32 dB -> threshold 22.82 dB)
 GAP_MARGIN = 1.0   # dB: ours - oracle may fall this much below its measured value
 
@@ -57,13 +63,26 @@ def test_gap_to_the_oracle(report, scene, target):
 
 
 def test_other_metrics(report):
-    # measured: SSIM ours >= 0.43 (room, noise-bound) / >= 0.77 (courtyard); mean CIEDE2000 <= 8.2;
-    # relative L1 <= 0.37
+    # measured: SSIM ours 0.43 / 0.59 (room, noise-bound) and 0.77 .. 0.85 (courtyard); mean
+    # CIEDE2000 3.1 .. 8.2; relative L1 0.12 .. 0.36
     for (scene, target) in MEASURED:
         m = _m(report, scene, target)["ours"]
         assert m["ssim"] >= (0.35 if scene == "room" else 0.70), (scene, target, m)
         assert m["de2000"] <= 9.5, (scene, target, m)
         assert m["rel_l1"] <= 0.45, (scene, target, m)
+
+
+def test_the_gap_is_pixel_footprint(report):
+    """Baking both lightings on 2x2 sub-pixels (ratio of pixel averages, as Mitsuba's pixels
+    average their area) closes most of the gap; soft target shadows barely matter. Measured at
+    TINY: sun_moved ours 24.32 -> soft 24.36 -> soft 2x2 25.48 (oracle 25.69); sun_low 28.51 ->
+    28.51 -> 30.06 (oracle 30.49)."""
+    for target in ("sun_moved", "sun_low"):
+        m = _m(report, "courtyard", target)
+        d = m["diagnostics"]
+        assert d["ours_ss_soft"]["psnr"] >= m["ours"]["psnr"] + 0.7, (target, d)
+        assert abs(d["ours_soft"]["psnr"] - m["ours"]["psnr"]) < 0.3, (target, d)
+        assert d["ours_ss_soft"]["psnr"] >= m["oracle"]["psnr"] - 0.8, (target, d)
 
 
 def test_direct_only_world_is_nearly_exact_for_the_oracle(report):

@@ -287,6 +287,21 @@ def regions(gb, D_o, D_r, sky, indirect_share) -> dict:
     return out
 
 
+def orientation_bias(img, gt, mask, normal_z) -> dict:
+    """Signed relative error ``sum(img - gt) / sum(gt)`` (linear, all channels) on surfaces facing
+    up (``n_z > 0.3``, world +z up), vertical ones and those facing down (``n_z < -0.3``), with
+    each class's pixel share: a ratio that misses light bounced off a bright ground shows up as
+    a bias on the vertical and downward-facing surfaces."""
+    e = np.sum(np.asarray(img, np.float64) - gt, -1)
+    g = np.sum(np.asarray(gt, np.float64), -1)
+    out = {}
+    for k, m in (("up", normal_z > 0.3), ("vertical", np.abs(normal_z) <= 0.3), ("down", normal_z < -0.3)):
+        m = m & mask
+        out[k] = {"pixel_share": float(m.mean() / max(mask.mean(), 1e-30)),
+                  "bias": float(e[m].sum() / max(g[m].sum(), 1e-30)) if m.sum() >= 50 else None}
+    return out
+
+
 def error_shares(img, gt, mask, region_maps) -> dict:
     """Share of the squared sRGB error (what PSNR measures) of ``img`` inside each region."""
     e = np.sum((_srgb(img) - _srgb(gt)) ** 2, -1)
@@ -462,6 +477,8 @@ def evaluate_bundle(name: str, bundle_dir, s: dict, log=print, keep_images: bool
                           "sq_error_share": {m: error_shares(out[m], gt, valid, reg)
                                              for m in ("ours", "oracle", "oracle_sky") + (("vertex",) if vr else ())},
                           "ours_minus_oracle_sq_share": error_shares(ours, oracle, valid, reg)}
+        nz = np.asarray(prep.gbuffer.normal)[..., 2]
+        rec["orientation_bias"] = {m: orientation_bias(out[m], gt, valid, nz) for m in ("ours", "oracle", "oracle_sky")}
         result["targets"][tname] = rec
         if log:
             m = rec
@@ -586,7 +603,9 @@ def markdown_tables(report: dict) -> str:
                  f"{'reused' if t['bundle_reused'] else f'{rs:.0f}'} |")
     L.append("")
     L.append("PSNR in dB on sRGB; SSIM, mean CIEDE2000 and relative L1 (linear) given as "
-             "ours / oracle / oracle_sky / per-vertex. `photo` = the original photo left unrelit.")
+             "ours / oracle / oracle_sky / per-vertex. `photo` = the original photo left unrelit. "
+             "In the closed room Mitsuba's sky map is 0, so oracle_sky is the direct-light ratio "
+             "`D_r / D_o`, undefined where no lamp reaches (hence its huge relative L1 and bias).")
     L.append("")
     L.append("| scene | target | PSNR ours | PSNR oracle | PSNR oracle_sky | PSNR per-vertex | PSNR photo "
              "| SSIM | ΔE2000 | rel. L1 |")
@@ -628,6 +647,24 @@ def markdown_tables(report: dict) -> str:
                              f"({100 * reg['pixel_share'][k]:.0f}%)")
             gap = m["ours"]["psnr"] - m["oracle"]["psnr"]
             L.append(f"| {n} | {t} | {_f(nf.get('psnr'))} | {dws} | {gap:+.2f} dB | " + " | ".join(cells) + " |")
+    L.append("")
+    L.append("Signed relative error `sum(method - gt) / sum(gt)` (linear) by surface orientation, ours / "
+             "oracle / oracle_sky (pixel share in brackets; world +z is up in every scene).")
+    L.append("")
+    L.append("| scene | target | facing up | vertical | facing down |")
+    L.append("|---|---|---|---|---|")
+    for n, r in report["scenes"].items():
+        for t, m in r["targets"].items():
+            ob = m.get("orientation_bias")
+            if not ob:
+                continue
+            cells = []
+            for k in ("up", "vertical", "down"):
+                b = [ob[x][k]["bias"] for x in ("ours", "oracle", "oracle_sky")]
+                share = ob["ours"][k]["pixel_share"]
+                fmt = lambda x: "-" if x is None else ("undef." if abs(x) > 9.99 else f"{100 * x:+.0f}%")
+                cells.append("-" if b[0] is None else " / ".join(fmt(x) for x in b) + f" ({100 * share:.0f}%)")
+            L.append(f"| {n} | {t} | " + " | ".join(cells) + " |")
     drows = [(n, t, m) for n, r in report["scenes"].items() for t, m in r["targets"].items() if m.get("diagnostics")]
     if drows:
         L.append("")
