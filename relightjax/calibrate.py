@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 
 import equinox as eqx
 import jax
@@ -404,10 +403,6 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
         y = {"t": jnp.zeros(2, jnp.float32), "la": jnp.log(jnp.asarray(amb, jnp.float32)),
              "ls": jnp.log(jnp.asarray(sun, jnp.float32))}
         cands.append(run(s0, y, jnp.asarray(w_data), widths, 1))
-    if os.environ.get("RELIGHTJAX_DEBUG_FIT"):
-        print("widths", widths, "footprint", data.footprint, "card radius", card_radius)
-        for st, c in zip(starts, cands):
-            print("start", st, "->", np.asarray(_chart(c["s0"])(c["y"]["t"])), "cost", c["cost"], c["result"])
     first = min(cands, key=lambda c: (not c["ok"], c["cost"]))
     best = run(first["s0"], first["y"], first["w"], widths[-1:], irls_rounds + 1)
     best["steps"] += sum(c["steps"] for c in cands)
