@@ -302,6 +302,20 @@ def orientation_bias(img, gt, mask, normal_z) -> dict:
     return out
 
 
+def part_bias(img, gt, mask, part, names, min_share: float = 0.01) -> dict:
+    """Signed relative error (linear) of ``img`` on each mesh part seen by at least ``min_share``
+    of the geometry pixels: ``{name: {"bias", "pixel_share"}}``."""
+    e = np.sum(np.asarray(img, np.float64) - gt, -1)
+    g = np.sum(np.asarray(gt, np.float64), -1)
+    out = {}
+    for i, name in enumerate(names):
+        m = mask & (part == i)
+        share = float(m.sum() / max(mask.sum(), 1))
+        if share >= min_share:
+            out[str(name)] = {"bias": float(e[m].sum() / max(g[m].sum(), 1e-30)), "pixel_share": share}
+    return out
+
+
 def error_shares(img, gt, mask, region_maps) -> dict:
     """Share of the squared sRGB error (what PSNR measures) of ``img`` inside each region."""
     e = np.sum((_srgb(img) - _srgb(gt)) ** 2, -1)
@@ -477,6 +491,7 @@ def evaluate_bundle(name: str, bundle_dir, s: dict, log=print, keep_images: bool
                           "sq_error_share": {m: error_shares(out[m], gt, valid, reg)
                                              for m in ("ours", "oracle", "oracle_sky") + (("vertex",) if vr else ())},
                           "ours_minus_oracle_sq_share": error_shares(ours, oracle, valid, reg)}
+        rec["part_bias"] = part_bias(ours, gt, valid, np.asarray(prep.gbuffer.part), scene.mesh.part_names)
         nz = np.asarray(prep.gbuffer.normal)[..., 2]
         rec["orientation_bias"] = {m: orientation_bias(out[m], gt, valid, nz) for m in ("ours", "oracle", "oracle_sky")}
         result["targets"][tname] = rec
@@ -665,6 +680,18 @@ def markdown_tables(report: dict) -> str:
                 fmt = lambda x: "-" if x is None else ("undef." if abs(x) > 9.99 else f"{100 * x:+.0f}%")
                 cells.append("-" if b[0] is None else " / ".join(fmt(x) for x in b) + f" ({100 * share:.0f}%)")
             L.append(f"| {n} | {t} | " + " | ".join(cells) + " |")
+    L.append("")
+    L.append("Signed relative error of ours by mesh part (parts seen by >= 1% of the geometry pixels; "
+             "pixel share in brackets).")
+    L.append("")
+    L.append("| scene | target | per part |")
+    L.append("|---|---|---|")
+    for n, r in report["scenes"].items():
+        for t, m in r["targets"].items():
+            pb = m.get("part_bias")
+            if pb:
+                L.append(f"| {n} | {t} | " + ", ".join(f"{k} {100 * v['bias']:+.0f}% ({100 * v['pixel_share']:.0f}%)"
+                                                       for k, v in pb.items()) + " |")
     drows = [(n, t, m) for n, r in report["scenes"].items() for t, m in r["targets"].items() if m.get("diagnostics")]
     if drows:
         L.append("")
