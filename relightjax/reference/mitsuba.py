@@ -276,8 +276,9 @@ def _mesh(part: Part, white: bool):
 
 
 def _sampler_name(spp: int) -> str:
-    # Sobol-type ``ldsampler`` needs a power of two (other counts would be rounded up silently)
-    return "ldsampler" if spp > 0 and spp & (spp - 1) == 0 else "independent"
+    # the low-discrepancy ``ldsampler`` needs a square power of two (4^k); other counts would be
+    # rounded up silently (128 became 256), so they get the independent sampler
+    return "ldsampler" if spp > 0 and spp & (spp - 1) == 0 and spp & 0x55555555 else "independent"
 
 
 def _sensor(cam: LookAtCamera, spp: int, sampler: str | None = None, seed: int = 0) -> dict:
