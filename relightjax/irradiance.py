@@ -22,7 +22,6 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import Geometry
-from .lights import safe_normalize
 from .shadow import occluded_directional_soa, occluded_toward_point_soa, offset_points_soa
 
 

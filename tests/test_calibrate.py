@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from relightjax.bake import BakeOptions, bake
-from relightjax.calibrate import NotIdentifiable, card_model, card_pixels, crude_estimate, fit_lighting
+from relightjax.calibrate import (NotIdentifiable, card_model, card_pixels, crude_estimate, fit_lighting,
+                                  soft_occlusion)
 from relightjax.geometry import prepare_geometry
 from relightjax.lights import Lighting
 from relightjax.raster import rasterize
@@ -76,10 +77,11 @@ def test_model_gradients_match_finite_differences_near_shadow_edges(scene):
 
     s0 = jnp.asarray(SUN, jnp.float32)
     # the fin's shadow edge falls on the card: some pixels are in the soft edge band
-    occl = 1 - np.asarray(f(s0))[0] / np.asarray(card_model(s0, amb, E, 1.0, data, geom, None))[0].clip(1e-6)
-    J = np.asarray(jax.jacfwd(f)(s0))  # (3, M, 3)
+    occl = np.asarray(soft_occlusion(data.surf.position, s0, geom, width, data.surf.tri))
+    assert np.sum((occl > 0.1) & (occl < 0.9)) >= 5
     with jax.debug_nans(True):
-        assert np.all(np.isfinite(J))
+        J = np.asarray(jax.jacfwd(f)(s0))  # (3, M, 3)
+    assert np.all(np.isfinite(J))
     t = np.array([0.3, -0.8, 0.1], np.float32)
     h = 2e-3
     fd = (np.asarray(f(s0 + h * t)) - np.asarray(f(s0 - h * t))) / (2 * h)

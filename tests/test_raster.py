@@ -76,7 +76,6 @@ def test_ground_plane_behind_camera_no_artefacts():
 
 def test_empty_view_and_scale_invariance():
     V, F, P = box_on_plane()
-    cam = look_at_camera([6, -5, 4], [0, 0, 0.3], 64, 48, 60.0)
     ids = [np.asarray(rasterize(prepare_geometry(V * s + off, F, P),
                                 look_at_camera(np.array([6, -5, 4]) * s + off, np.array([0, 0, 0.3]) * s + off,
                                                64, 48, 60.0)).tri_id)

@@ -573,7 +573,7 @@ def error_figure(report: dict, path, vmax: float = 0.15, step: int = 2) -> None:
             if cmap is None:
                 ax.imshow(p)
             else:
-                h = ax.imshow(p, cmap=cmap, vmin=0, vmax=1.0 if cmap == "viridis" else vmax)
+                ax.imshow(p, cmap=cmap, vmin=0, vmax=1.0 if cmap == "viridis" else vmax)
             if i == 0:
                 ax.set_title(cols[j], fontsize=9)
         axes[i, 0].set_ylabel(f"{n}\n{t}", fontsize=9)

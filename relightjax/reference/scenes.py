@@ -41,8 +41,12 @@ def _textures():
     return {"grass": data.grass(), "gravel": data.gravel(), "brick": np.rot90(data.brick())}
 
 
-def courtyard(width: int = 640, height: int = 480) -> rm.SceneDescription:
-    """Outdoor courtyard under sun and sky (the validation scene, plus an ``overcast`` target)."""
+def courtyard(width: int = 640, height: int = 480, gnomon_card: bool = False,
+              overcast: bool = True) -> rm.SceneDescription:
+    """Outdoor courtyard under sun and sky (the validation scene, plus an ``overcast`` target).
+
+    ``gnomon_card``: the sundial calibration card (its fin's shadow makes the sun identifiable for
+    the light fit) instead of the three-face card the accuracy tables were measured with."""
     tex = _textures()
     grass = shapes.albedo_texture(tex["grass"], [0.22, 0.30, 0.12], contrast=0.5)
     plaster = shapes.albedo_texture(tex["gravel"], [0.62, 0.58, 0.50], contrast=0.12)
@@ -53,7 +57,8 @@ def courtyard(width: int = 640, height: int = 480) -> rm.SceneDescription:
         rm.Part("pillar", shapes.box([-1.6, 1.6, 1.0], [0.4, 0.4, 2.0]), (0.55, 0.50, 0.45)),
         rm.Part("crate", shapes.box([0.9, 1.4, 0.3], [1.0, 0.7, 0.6]), (0.45, 0.30, 0.18)),
         rm.Part("cube", shapes.box([-0.9, -0.2, 0.225], [0.45, 0.45, 0.45]), (0.2, 0.35, 0.6)),
-        rm.Part("card", shapes.calibration_card(0.6, -0.9), (CARD_ALBEDO,) * 3),
+        rm.Part("card", (shapes.calibration_card_gnomon if gnomon_card else shapes.calibration_card)(0.6, -0.9),
+                (CARD_ALBEDO,) * 3),
     ]
     camera = rm.LookAtCamera(origin=(3.2, -4.6, 4.1), target=(-0.8, 0.7, 0.5), up=(0, 0, 1),
                              fov_deg=62.0, width=width, height=height, principal_offset=(-0.015, 0.02))
@@ -62,7 +67,8 @@ def courtyard(width: int = 640, height: int = 480) -> rm.SceneDescription:
     targets = {
         "sun_moved": {"ambient": [0.6, 0.7, 0.9], "lights": [rm.sun([-0.5, -0.35, 0.43], [3.0, 2.9, 2.7])]},
         "sun_low": {"ambient": [0.35, 0.35, 0.45], "lights": [rm.sun([0.8, -0.5, 0.2], [2.4, 1.6, 0.9])]},
-        "overcast": {"ambient": [1.1, 1.15, 1.25], "lights": [rm.sun(sun_o, [0.9, 0.9, 0.85])]},
+        **({"overcast": {"ambient": [1.1, 1.15, 1.25], "lights": [rm.sun(sun_o, [0.9, 0.9, 0.85])]}}
+           if overcast else {}),
     }
     return rm.SceneDescription(parts, camera, original, targets,
                                calibration={"parts": ["card"], "albedo": [CARD_ALBEDO] * 3})
