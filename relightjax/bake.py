@@ -53,10 +53,16 @@ class Bake(eqx.Module):
     sky_samples: int = eqx.field(static=True, default=0)
 
 
-def surface_from_gbuffer(gb: GBuffer) -> Surface:
-    """Flatten a G-buffer into shadow-ray-ready :class:`Surface` samples (N = H * W)."""
-    return Surface.from_points(gb.position_internal.reshape(-1, 3), gb.normal.reshape(-1, 3),
-                               gb.tri_id.reshape(-1), gb.valid.reshape(-1))
+def surface_from_gbuffer(gb: GBuffer, geom: Geometry | None = None, index: bool | None = None) -> Surface:
+    """Flatten a G-buffer into shadow-ray-ready :class:`Surface` samples (N = H * W).
+
+    With ``geom``, a :class:`~relightjax.accel.ShadowIndex` is attached for large meshes
+    (``index=None``: at least :data:`~relightjax.accel.MIN_TRIANGLES` triangles; True/False:
+    always/never), so shadow rays cost ~pixels x nearby triangles instead of pixels x triangles.
+    """
+    s = Surface.from_points(gb.position_internal.reshape(-1, 3), gb.normal.reshape(-1, 3),
+                            gb.tri_id.reshape(-1), gb.valid.reshape(-1))
+    return s if geom is None else s.with_index(geom, gb.shape, force=index)
 
 
 def to_internal_points(geom: Geometry, p: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
@@ -98,7 +104,7 @@ def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: Bak
 def bake(gb: GBuffer, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions()) -> Bake:
     """Bake the original irradiance map ``I_o`` of the photo's pixels (once, offline)."""
     H, W = gb.shape
-    I, sky, st, pt = bake_surface(surface_from_gbuffer(gb), geom, lighting, options)
+    I, sky, st, pt = bake_surface(surface_from_gbuffer(gb, geom), geom, lighting, options)
     return Bake(irradiance=I.reshape(H, W, 3), sky=sky.reshape(H, W), sun_terms=st.reshape(lighting.num_suns, H, W),
                 point_terms=pt.reshape(lighting.num_points, H, W), lighting=lighting, sun_samples=options.sun_samples,
                 sky_samples=options.sky_samples)

@@ -14,6 +14,7 @@ light's RGB), so a change of intensity or colour only re-weights them. Lights ar
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
@@ -22,6 +23,9 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import Geometry
+
+if TYPE_CHECKING:
+    from .accel import ShadowIndex
 from .shadow import occluded_directional_soa, occluded_toward_point_soa, offset_points_soa
 
 
@@ -32,12 +36,16 @@ class Surface(eqx.Module):
     ``position (3, N)`` internal frame, already offset off the surface for shadow rays;
     ``normal (3, N)`` unit, facing the viewer; ``tri (N,)`` own triangle (skipped by shadow
     rays, -1 for none); ``valid (N,)`` bool. Build from ``(N, 3)`` data with :meth:`from_points`.
+    ``index``: an optional :class:`~relightjax.accel.ShadowIndex` of these samples; when present
+    the directional shadow rays (sun, sky) use it instead of the brute-force pass (same
+    results; see :meth:`with_index`).
     """
 
     position: Float[Array, "3 N"]
     normal: Float[Array, "3 N"]
     tri: Int[Array, " N"]
     valid: Bool[Array, " N"]
+    index: "ShadowIndex | None" = None
 
     @staticmethod
     def from_points(position: Float[Array, "N 3"], normal: Float[Array, "N 3"], tri=None, valid=None,
@@ -55,6 +63,20 @@ class Surface(eqx.Module):
     def size(self) -> int:
         return int(self.tri.shape[0])
 
+    def with_index(self, geom: Geometry, shape: tuple[int, int] | None = None, force: bool | None = None) -> "Surface":
+        """This surface with a :class:`~relightjax.accel.ShadowIndex` against ``geom`` attached.
+
+        ``force=None`` attaches it only for meshes of at least
+        :data:`~relightjax.accel.MIN_TRIANGLES` triangles (below that the fused brute-force
+        pass is faster); ``True``/``False`` always/never. ``shape (H, W)``: the samples are an
+        image in row-major order (packets become screen tiles).
+        """
+        from .accel import MIN_TRIANGLES, build_index
+
+        use = geom.num_triangles >= MIN_TRIANGLES if force is None else bool(force)
+        idx = build_index(self, geom, shape) if use else None
+        return Surface(position=self.position, normal=self.normal, tri=self.tri, valid=self.valid, index=idx)
+
 
 def _dot3(n, d):
     return n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
@@ -65,8 +87,17 @@ def sun_term(surf: Surface, direction: Float[Array, "3"], geom: Geometry, shadow
     cos = jnp.maximum(_dot3(surf.normal, direction), 0.0)
     if not shadows:
         return jnp.where(surf.valid, cos, 0.0)
-    occ = occluded_directional_soa(surf.position, direction, geom, surf.tri)
+    occ = _occluded_directional(surf, direction, geom)
     return jnp.where(surf.valid & ~occ, cos, 0.0)
+
+
+def _occluded_directional(surf: Surface, direction, geom: Geometry):
+    if surf.index is not None:
+        from .accel import occluded_directional_indexed
+
+        # the index skips samples facing away (callers weight by max(0, n.d) = 0 there)
+        return occluded_directional_indexed(surf.index, direction)
+    return occluded_directional_soa(surf.position, direction, geom, surf.tri)
 
 
 def point_term(surf: Surface, position: Float[Array, "3"], geom: Geometry, shadows: bool = True) -> Float[Array, " N"]:
@@ -147,7 +178,7 @@ def sky_visibility(surf: Surface, dirs: Float[Array, "K 3"], geom: Geometry) -> 
     """
     def one(w):
         cos = jnp.maximum(_dot3(surf.normal, w), 0.0)
-        occ = occluded_directional_soa(surf.position, w, geom, surf.tri)
+        occ = _occluded_directional(surf, w, geom)
         return jnp.stack([jnp.where(occ, 0.0, cos), cos])
 
     def body(acc, w):

@@ -80,7 +80,7 @@ class Relighter(eqx.Module):
             raise ValueError(f"photo has {L.shape[0]} pixels, the G-buffer {H}x{W}")
         lo = baked.lighting
         return Relighter.from_samples(
-            L, surface_from_gbuffer(gb), np.asarray(gb.part).reshape(-1), geom, lo,
+            L, surface_from_gbuffer(gb, geom), np.asarray(gb.part).reshape(-1), geom, lo,
             np.asarray(baked.irradiance).reshape(-1, 3), np.asarray(baked.sky).reshape(-1),
             np.asarray(baked.sun_terms).reshape(lo.num_suns, H * W),
             np.asarray(baked.point_terms).reshape(lo.num_points, H * W), (H, W),

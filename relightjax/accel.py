@@ -1,0 +1,294 @@
+"""Exact acceleration of the shadow rays for large meshes (pure JAX, jitted, no host sync).
+
+The brute-force tests of :mod:`relightjax.shadow` cost ``points x triangles``: ideal for the
+paper's crude models (tens of triangles, one fused pass), hopeless at 100k triangles. A
+:class:`ShadowIndex` makes the directional (sun and sky) rays cost roughly ``points x
+triangles near the ray`` with two static groupings and one per-frame cull:
+
+- *Triangle blocks* (built once): triangles sorted by the Morton code of their centroid within
+  size classes (so a ground quad never shares a block with small triangles) and cut into
+  blocks of :data:`TB`; blocks are grouped into superblocks of :data:`SB` blocks.
+- *Point packets* (built once): the surface samples in screen tiles of ``PT x PT`` pixels (or
+  runs of consecutive samples), padded with invalid samples.
+- *Per frame*, for a direction ``d``: every block's box in light space (the plane normal to
+  ``d``) and its highest corner along ``d``, every packet's light-space box and lowest point
+  along ``d`` over its *active* samples (valid and facing the light: samples facing away get
+  ``max(0, n.d) = 0`` anyway and test nothing). A packet tests a block only if the boxes
+  overlap and the block reaches above the packet's lowest point (a ground plane cannot shadow
+  what is above it). Superblock boxes prune first. Blocks of a closed, consistently wound part
+  keep only triangles whose outward normal faces the light (a ray that meets a closed surface
+  leaves it through such a face), halving the work on closed meshes.
+
+The per-pair test is the brute-force test itself (same light-space coordinates, the same
+exactly antisymmetric edge functions, the same plane test), so results match
+:func:`~relightjax.shadow.occluded_directional_soa` bit for bit apart from the culls, which are
+conservative (boxes widened by :data:`BOX_SLACK`). Memory is bounded by the packet batch: no
+per-frame allocation grows with ``points x triangles``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from .geometry import Geometry
+from .shadow import orthonormal_basis
+
+TB = 16  # triangles per block
+SB = 16  # blocks per superblock
+PT = 16  # packet = PT x PT pixels (PT * PT samples otherwise)
+PACKET_BATCH = 32
+BOX_SLACK = 1e-5  # internal units (bounding radius 1): the culls stay conservative under rounding
+MIN_TRIANGLES = 256  # below this the fused brute-force pass is faster (benchmarks/peers.py)
+
+
+class ShadowIndex(eqx.Module):
+    """Blocks of triangles and packets of surface samples (see the module docstring).
+
+    Blocks: ``bv (3, 3, NB, TB)`` corners (corner, xyz), ``bn (3, NB, TB)`` unit normals,
+    ``bw (NB, TB)`` plane offsets, ``bid (NB, TB)`` original triangle ids (-1: padding),
+    ``bcull (NB, TB)`` +1/-1: keep only if ``+-n.d > 0`` (closed parts), 0: always keep.
+    Packets: ``ppos, pnrm (3, NP, P)``, ``pown (NP, P)`` own triangle, ``pvalid (NP, P)``,
+    ``inv (N,)`` the flat packet slot of each original sample.
+    """
+
+    bv: Float[Array, "3 3 NB TB"]
+    bn: Float[Array, "3 NB TB"]
+    bw: Float[Array, "NB TB"]
+    bid: Int[Array, "NB TB"]
+    bcull: Float[Array, "NB TB"]
+    ppos: Float[Array, "3 NP P"]
+    pnrm: Float[Array, "3 NP P"]
+    pown: Int[Array, "NP P"]
+    pvalid: Bool[Array, "NP P"]
+    inv: Int[Array, " N"]
+
+    @property
+    def num_blocks(self) -> int:
+        return int(self.bid.shape[0])
+
+
+# ------------------------------------------------------------------------------------------ build
+def _morton3(q: np.ndarray) -> np.ndarray:
+    """30-bit Morton codes of points ``q (n, 3)`` in [0, 1)."""
+    v = np.clip((q * 1024).astype(np.int64), 0, 1023)
+
+    def spread(x):
+        x = (x | (x << 16)) & 0x030000FF
+        x = (x | (x << 8)) & 0x0300F00F
+        x = (x | (x << 4)) & 0x030C30C3
+        x = (x | (x << 2)) & 0x09249249
+        return x
+
+    return (spread(v[:, 0]) << 2) | (spread(v[:, 1]) << 1) | spread(v[:, 2])
+
+
+def closed_part_orientation(geom: Geometry) -> np.ndarray:
+    """Per triangle: +1 if its part is a closed, consistently wound surface wound outward, -1 if
+    wound inward, 0 if the part is open (or cannot be checked). Corners are welded by exact
+    float32 coordinates (shared vertices of the source mesh are bit-identical)."""
+    import trimesh
+
+    T = geom.num_triangles
+    out = np.zeros(T, np.float32)
+    if T == 0:
+        return out
+    V = np.stack([np.asarray(geom.v0), np.asarray(geom.v1), np.asarray(geom.v2)], 1)  # (T, 3, 3)
+    part = np.asarray(geom.part)
+    for p in np.unique(part):
+        sel = np.nonzero(part == p)[0]
+        if sel.size < 4:
+            continue
+        pts = V[sel].reshape(-1, 3)
+        uniq, faces = np.unique(pts, axis=0, return_inverse=True)
+        faces = faces.reshape(-1, 3)
+        try:
+            m = trimesh.Trimesh(uniq.astype(np.float64), faces, process=False)
+            if not (m.is_watertight and m.is_winding_consistent):
+                continue
+            vol = float(m.volume)
+        except Exception:  # noqa: BLE001 - any failure means "not provably closed": no cull
+            continue
+        if np.isfinite(vol) and vol != 0:
+            out[sel] = 1.0 if vol > 0 else -1.0
+    return out
+
+
+def _blocks(geom: Geometry, cull: bool):
+    v = np.stack([np.asarray(geom.v0), np.asarray(geom.v1), np.asarray(geom.v2)])  # (3, T, 3)
+    T = v.shape[1]
+    cen = v.mean(0)
+    lo, hi = cen.min(0), cen.max(0)
+    q = (cen - lo) / np.maximum(hi - lo, 1e-30)
+    size = np.linalg.norm(v.max(0) - v.min(0), axis=1)
+    # size classes a factor 4 apart: a block never mixes a huge triangle with small ones
+    cls = np.floor(np.log(np.maximum(size, 1e-12)) / np.log(4.0)).astype(np.int64)
+    order = np.lexsort((_morton3(q), cls))
+    groups = []
+    cls_sorted = cls[order]
+    for c in np.unique(cls_sorted):
+        idx = order[cls_sorted == c]
+        pad = (-idx.size) % TB
+        groups.append(np.concatenate([idx, np.full(pad, -1, np.int64)]))
+    ids = np.concatenate(groups) if groups else np.zeros(0, np.int64)
+    pad = (-(ids.size // TB)) % SB * TB
+    ids = np.concatenate([ids, np.full(pad, -1, np.int64)])
+    NB = max(ids.size // TB, 0)
+    real = ids >= 0
+    safe = np.where(real, ids, 0)
+    bv = np.where(real[None, :, None], v[:, safe], 0.0).astype(np.float32)  # (3, NB*TB, 3)
+    bn = np.where(real[:, None], np.asarray(geom.normal)[safe], 0.0).astype(np.float32)
+    bw = np.where(real, np.asarray(geom.plane)[safe], -1.0).astype(np.float32)
+    orient = closed_part_orientation(geom) if cull else np.zeros(T, np.float32)
+    bcull = np.where(real, orient[safe], 0.0).astype(np.float32)
+    bv = bv.transpose(0, 2, 1).reshape(3, 3, NB, TB)
+    return (bv, bn.T.reshape(3, NB, TB), bw.reshape(NB, TB), np.where(real, ids, -1).astype(np.int32).reshape(NB, TB),
+            bcull.reshape(NB, TB))
+
+
+def _packet_order(N: int, shape: tuple[int, int] | None):
+    """Packet slot order: ``(order (NP*P,), P)`` with -1 for padding slots."""
+    if shape is not None and shape[0] * shape[1] == N and shape[0] > 0 and shape[1] > 0:
+        H, W = shape
+        Hp, Wp = -(-H // PT) * PT, -(-W // PT) * PT
+        grid = np.full((Hp, Wp), -1, np.int64)
+        grid[:H, :W] = np.arange(N).reshape(H, W)
+        order = grid.reshape(Hp // PT, PT, Wp // PT, PT).transpose(0, 2, 1, 3).reshape(-1)
+        return order, PT * PT
+    P = PT * PT
+    return np.concatenate([np.arange(N), np.full((-N) % P, -1)]), P
+
+
+def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull_closed: bool = True) -> ShadowIndex:
+    """Build the :class:`ShadowIndex` of surface samples ``surf`` (a
+    :class:`~relightjax.irradiance.Surface` of ``N`` samples) against ``geom``.
+
+    ``shape (H, W)``: the samples are an image in row-major order (packets become screen
+    tiles, much tighter than runs of a row). ``cull_closed``: use the closed-part cull.
+    """
+    bv, bn, bw, bid, bcull = _blocks(geom, cull_closed)
+    N = surf.size
+    order, P = _packet_order(N, shape)
+    real = order >= 0
+    safe = np.where(real, order, 0)
+    pos = np.asarray(surf.position)[:, safe]
+    nrm = np.asarray(surf.normal)[:, safe]
+    own = np.where(real, np.asarray(surf.tri)[safe], -1)
+    valid = real & np.asarray(surf.valid)[safe]
+    NP = order.size // P
+    inv = np.empty(N, np.int64)
+    inv[order[real]] = np.nonzero(real)[0]
+    j = jnp.asarray
+    return ShadowIndex(bv=j(bv), bn=j(bn), bw=j(bw), bid=j(bid), bcull=j(bcull),
+                       ppos=j(pos.reshape(3, NP, P).astype(np.float32)),
+                       pnrm=j(nrm.reshape(3, NP, P).astype(np.float32)),
+                       pown=j(own.reshape(NP, P).astype(np.int32)), pvalid=j(valid.reshape(NP, P)),
+                       inv=j(inv.astype(np.int32)))
+
+
+# ------------------------------------------------------------------------------------------ query
+def _edge(ux, uy, vx, vy):
+    # the brute-force test's edge function (relightjax.shadow): exactly antisymmetric in (u, v)
+    return (ux * vy - uy * vx) - (vx * uy - vy * ux)
+
+
+def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"]) -> Bool[Array, " N"]:
+    """:func:`~relightjax.shadow.occluded_directional_soa` of the indexed samples toward unit
+    ``direction`` (internal frame), in the samples' original order. Samples facing away from
+    ``direction`` (``n.d <= 0``) and invalid ones are reported unoccluded: callers multiply by
+    ``max(0, n.d)`` and ``valid``."""
+    d = direction
+    e1, e2 = orthonormal_basis(d)
+    V = index.bv  # (3 corners, 3 xyz, NB, TB)
+    X = V[:, 0] * e1[0] + V[:, 1] * e1[1] + V[:, 2] * e1[2]  # (3, NB, TB)
+    Y = V[:, 0] * e2[0] + V[:, 1] * e2[1] + V[:, 2] * e2[2]
+    Hd = V[:, 0] * d[0] + V[:, 1] * d[1] + V[:, 2] * d[2]
+    area2 = jnp.sum(X * jnp.roll(Y, -1, 0) - Y * jnp.roll(X, -1, 0), 0)
+    flip = area2 < 0
+    X = jnp.stack([X[0], jnp.where(flip, X[2], X[1]), jnp.where(flip, X[1], X[2])])
+    Y = jnp.stack([Y[0], jnp.where(flip, Y[2], Y[1]), jnp.where(flip, Y[1], Y[2])])
+    nd = index.bn[0] * d[0] + index.bn[1] * d[1] + index.bn[2] * d[2]
+    live = (area2 != 0) & (nd != 0) & (index.bid >= 0) & (index.bcull * nd >= 0)
+    sd = jnp.where(live, jnp.sign(nd), 0.0)
+    nx, ny, nz = index.bn[0] * sd, index.bn[1] * sd, index.bn[2] * sd
+    w = jnp.where(live, index.bw * sd, -1.0)
+    tid = jnp.where(live, index.bid, -2)
+    inf = jnp.float32(jnp.inf)
+    big = lambda a: jnp.where(live[None], a, inf)
+    small = lambda a: jnp.where(live[None], a, -inf)
+    s = BOX_SLACK
+    bx0 = jnp.min(big(X), axis=(0, 2)) - s
+    bx1 = jnp.max(small(X), axis=(0, 2)) + s
+    by0 = jnp.min(big(Y), axis=(0, 2)) - s
+    by1 = jnp.max(small(Y), axis=(0, 2)) + s
+    bh = jnp.max(small(Hd), axis=(0, 2)) + s  # (NB,)
+    NB = bx0.shape[0]
+    NS = NB // SB
+    sb = lambda a, f: f(a.reshape(NS, SB), axis=1)
+    sx0, sx1, sy0, sy1, sh = sb(bx0, jnp.min), sb(bx1, jnp.max), sb(by0, jnp.min), sb(by1, jnp.max), sb(bh, jnp.max)
+    # per-block coefficient table (NB, 10, TB) for one gather per candidate block
+    coef = jnp.stack([X[0], Y[0], X[1], Y[1], X[2], Y[2], nx, ny, nz, w], axis=1)
+
+    P3 = index.ppos
+    qx = P3[0] * e1[0] + P3[1] * e1[1] + P3[2] * e1[2]  # (NP, P)
+    qy = P3[0] * e2[0] + P3[1] * e2[1] + P3[2] * e2[2]
+    h = P3[0] * d[0] + P3[1] * d[1] + P3[2] * d[2]
+    act = index.pvalid & (index.pnrm[0] * d[0] + index.pnrm[1] * d[1] + index.pnrm[2] * d[2] > 0)
+
+    def box(qx_, qy_, h_, act_):
+        return (jnp.min(jnp.where(act_, qx_, inf), -1), jnp.max(jnp.where(act_, qx_, -inf), -1),
+                jnp.min(jnp.where(act_, qy_, inf), -1), jnp.max(jnp.where(act_, qy_, -inf), -1),
+                jnp.min(jnp.where(act_, h_, inf), -1))
+
+    # per-packet boxes and superblock masks; packets are processed in order of their
+    # superblock count so a batch does not wait on one silhouette packet with a huge box
+    x0s, x1s, y0s, y1s, hms = box(qx, qy, h, act)  # (NP,)
+    msb_all = ((sx0[None] <= x1s[:, None]) & (sx1[None] >= x0s[:, None]) & (sy0[None] <= y1s[:, None])
+               & (sy1[None] >= y0s[:, None]) & (sh[None] > hms[:, None]))  # (NP, NS)
+    nsb_all = jnp.sum(msb_all, 1)
+    order = jnp.argsort(nsb_all)
+
+    def one(p):
+        qx_, qy_, h_, act_, own = qx[p], qy[p], h[p], act[p], index.pown[p]
+        px, py, pz = P3[0, p], P3[1, p], P3[2, p]
+        x0, x1, y0, y1, hmin = x0s[p], x1s[p], y0s[p], y1s[p], hms[p]
+        msb = msb_all[p]
+        sidx = jnp.nonzero(msb, size=NS, fill_value=0)[0]
+        nsb = nsb_all[p]
+
+        def sbody(k, occ):
+            base = sidx[k] * SB
+            sl = lambda a: jax.lax.dynamic_slice(a, (base,), (SB,))
+            mb = (sl(bx0) <= x1) & (sl(bx1) >= x0) & (sl(by0) <= y1) & (sl(by1) >= y0) & (sl(bh) > hmin)
+            bidx = jnp.nonzero(mb, size=SB, fill_value=0)[0] + base
+            nb = jnp.sum(mb)
+
+            def bbody(m, occ):
+                b = bidx[m]
+                c = coef[b]  # (10, TB)
+                ids = tid[b]
+                for j in range(TB):
+                    ax, ay, bx_, by_, cx, cy, nx_, ny_, nz_, w_ = (c[r, j] for r in range(10))
+                    uax, uay, ubx, uby, ucx, ucy = ax - qx_, ay - qy_, bx_ - qx_, by_ - qy_, cx - qx_, cy - qy_
+                    inside = ((_edge(uax, uay, ubx, uby) >= 0) & (_edge(ubx, uby, ucx, ucy) >= 0)
+                              & (_edge(ucx, ucy, uax, uay) >= 0))
+                    occ = occ | (inside & (w_ - (nx_ * px + ny_ * py + nz_ * pz) > 0) & (own != ids[j]))
+                return occ
+
+            return jax.lax.fori_loop(0, nb, bbody, occ)
+
+        occ = jax.lax.fori_loop(0, nsb, sbody, jnp.zeros(qx_.shape, bool))
+        return occ & act_
+
+    occ_sorted = jax.lax.map(one, order, batch_size=PACKET_BATCH)  # (NP, P) in `order`
+    return _unsort(occ_sorted, order, index.inv)
+
+
+def _unsort(rows_sorted, order, inv):
+    """Rows computed in packet ``order`` back to the samples' original order (one gather)."""
+    NP, P = rows_sorted.shape
+    rank = jnp.zeros_like(order).at[order].set(jnp.arange(NP, dtype=order.dtype))
+    return rows_sorted.reshape(-1)[rank[inv // P] * P + inv % P]

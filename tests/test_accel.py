@@ -1,0 +1,165 @@
+"""The shadow-ray index (:mod:`relightjax.accel`) gives the brute-force answer, faster.
+
+- bit-for-bit the brute-force sun term on cluttered scenes (open ground, closed boxes, a closed
+  sphere, an open box), grazing and steep suns, image packets and runs of samples;
+- watertight on shared edges and vertices exactly like the brute-force directional test;
+- the closed-part cull: which parts count as closed, and inside a closed room every sample is in
+  shadow (the cull keeps the faces a ray leaves through, whichever way the room is wound);
+- sky visibility and a whole relit frame agree with the brute-force path.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from relightjax.accel import MIN_TRIANGLES, SB, TB, build_index, closed_part_orientation, occluded_directional_indexed
+from relightjax.bake import BakeOptions, bake, surface_from_gbuffer
+from relightjax.geometry import prepare_geometry
+from relightjax.irradiance import Surface, sky_visibility, sphere_directions, sun_term
+from relightjax.lights import Lighting
+from relightjax.raster import rasterize
+from relightjax.relight import Relighter
+from scenes import box, concat, look_at_camera, quad
+from test_shadow import grid_targets, SUN_DIRS
+
+_sun = jax.jit(sun_term)
+_occ = jax.jit(occluded_directional_indexed)
+_sky = jax.jit(sky_visibility)
+
+
+def unit(v):
+    v = np.asarray(v, np.float64)
+    return (v / np.linalg.norm(v)).astype(np.float32)
+
+
+def clutter_scene(seed=0):
+    rng = np.random.default_rng(seed)
+    parts = [quad([[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]])]
+    for _ in range(30):
+        c = rng.uniform(-4, 4, 2)
+        s = rng.uniform(0.1, 0.7, 3)
+        parts.append(box([c[0] - s[0], c[1] - s[1], 0], [c[0] + s[0], c[1] + s[1], 2 * s[2]]))
+    sph = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    parts.append((np.asarray(sph.vertices) + [0.5, -0.3, 2.5], np.asarray(sph.faces)))
+    v, f = box([-5, 3, 0], [-3, 5, 2.5])  # an open box (roof removed): must not be culled
+    roof = np.abs(v[f].mean(1)[:, 2] - 2.5) < 1e-9
+    parts.append((v, f[~roof]))
+    V, F, P = concat(*parts)
+    return V, F, P
+
+
+@pytest.fixture(scope="module")
+def clutter():
+    V, F, P = clutter_scene()
+    geom = prepare_geometry(V, F, P)
+    cam = look_at_camera([9, -10, 8], [0, 0, 0.8], 160, 120, 150.0)
+    gb = rasterize(geom, cam)
+    return geom, gb, surface_from_gbuffer(gb)
+
+
+def test_clutter_is_big_enough_for_the_index(clutter):
+    geom, gb, surf = clutter
+    assert geom.num_triangles >= MIN_TRIANGLES
+    assert surf.index is None  # no geometry given: no index
+    assert surface_from_gbuffer(gb, geom).index is not None
+    assert surface_from_gbuffer(gb, geom, index=False).index is None
+
+
+@pytest.mark.parametrize("elevation", [2.0, 25.0, 60.0, 90.0])
+@pytest.mark.parametrize("tiles", [True, False])
+def test_sun_term_equals_brute_force_bit_for_bit(clutter, elevation, tiles):
+    geom, gb, surf = clutter
+    idx_surf = surf.with_index(geom, gb.shape if tiles else None, force=True)
+    for az in (10.0, 135.0, 260.0):
+        e, a = np.radians(elevation), np.radians(az)
+        d = jnp.asarray(unit([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)]))
+        ref = np.asarray(_sun(surf, d, geom))
+        got = np.asarray(_sun(idx_surf, d, geom))
+        shadowed = np.asarray(surf.valid) & (ref == 0) & (np.asarray(d) @ np.asarray(surf.normal) > 0)
+        assert shadowed.sum() > 20  # real shadows on screen
+        np.testing.assert_array_equal(got, ref)
+
+
+def test_watertight_on_edges_and_vertices_like_brute_force():
+    # the seam targets of test_shadow (20x20 jittered grid, 800 triangles), rays toward +z
+    geom, on_edge, on_vertex = grid_targets(20, 0.25)
+    targets = np.concatenate([on_edge, on_vertex])
+    for s in SUN_DIRS:
+        s = unit(s)
+        p = (targets - np.float32(0.3) * s).astype(np.float32)
+        surf = Surface.from_points(p, np.broadcast_to(s, p.shape), offset=False)
+        idx = build_index(surf, geom)
+        occ = np.asarray(_occ(idx, jnp.asarray(s)))
+        assert occ.all(), f"{(~occ).sum()} of {occ.size} seam rays leak through the index"
+
+
+def test_closed_part_orientation():
+    v, f = box([0, 0, 0], [1, 1, 1])
+    parts = [v, f], [v + 3, f[:, ::-1]], [v + 6, f[:-1]], quad([[-9, -9, 0], [9, -9, 0], [9, 9, 0], [-9, 9, 0]])
+    V, F, P = concat(*parts)
+    geom = prepare_geometry(V, F, P)
+    o = closed_part_orientation(geom)
+    P = np.asarray(P)
+    assert np.all(o[P == 0] == 1) and np.all(o[P == 1] == -1)  # outward, inward wound
+    assert np.all(o[P == 2] == 0) and np.all(o[P == 3] == 0)  # a face missing, a quad
+
+
+@pytest.mark.parametrize("inward", [False, True])
+def test_inside_a_closed_room_everything_is_in_shadow(inward):
+    # a closed box room with a closed box inside, camera inside: no sun ray escapes, whatever
+    # the winding of the walls (the cull keeps the faces a ray leaves the solid through)
+    rv, rf = box([-3, -3, 0], [3, 3, 3])
+    rf = rf[:, ::-1] if inward else rf
+    sub = trimesh.creation.icosphere(subdivisions=3, radius=0.6)
+    V, F, P = concat((rv, rf), (np.asarray(sub.vertices) + [0.5, 0.5, 1.0], np.asarray(sub.faces)))
+    geom = prepare_geometry(V, F, P)
+    assert geom.num_triangles >= MIN_TRIANGLES
+    o = closed_part_orientation(geom)
+    assert np.all(o[np.asarray(P) == 0] == (-1 if inward else 1)) and np.all(o[np.asarray(P) == 1] == 1)
+    cam = look_at_camera([-2.5, -2.5, 2.5], [1, 1, 0.5], 96, 72, 60.0)
+    gb = rasterize(geom, cam)
+    surf = surface_from_gbuffer(gb, geom)
+    assert surf.index is not None and np.asarray(surf.valid).all()
+    for d in (unit([0.3, 0.2, 1.0]), unit([-0.7, 0.5, 0.2]), unit([0.1, 0.1, -1.0])):
+        term = np.asarray(_sun(surf, jnp.asarray(d), geom))
+        assert np.all(term == 0), f"{np.sum(term > 0)} samples inside a closed room see the sun"
+
+
+def test_sky_visibility_equals_brute_force(clutter):
+    geom, gb, surf = clutter
+    dirs = jnp.asarray(sphere_directions(24, 3))
+    ref = np.asarray(_sky(surf, dirs, geom))
+    got = np.asarray(_sky(surf.with_index(geom, gb.shape, force=True), dirs, geom))
+    assert np.mean(ref[np.asarray(surf.valid)] < 0.9) > 0.05  # real occlusion on screen
+    np.testing.assert_array_equal(got, ref)
+
+
+def test_relit_frame_equals_brute_force(clutter, monkeypatch):
+    import relightjax.accel as accel
+
+    geom, gb, _ = clutter
+    rng = np.random.default_rng(0)
+    photo = rng.uniform(0.1, 0.9, gb.shape + (3,)).astype(np.float32)
+    lo = Lighting.create(ambient=(0.3, 0.3, 0.35), suns=[(unit([0.4, -0.3, 0.8]), (3.0, 2.9, 2.7), 0.53)])
+    new = Lighting.create(ambient=(0.2, 0.25, 0.3), suns=[(unit([-0.6, 0.2, 0.5]), (2.0, 2.0, 1.8), 0.0)])
+    out = []
+    for use in (True, False):
+        monkeypatch.setattr(accel, "MIN_TRIANGLES", 0 if use else 10**9)
+        baked = bake(gb, geom, lo, BakeOptions(sun_samples=8))
+        r = Relighter.build(photo, gb, geom, baked)
+        assert (r.surf.index is not None) == use
+        out.append((np.asarray(baked.irradiance), np.asarray(r(new))))
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+
+
+def test_blocks_cover_every_triangle_once(clutter):
+    geom, gb, surf = clutter
+    idx = build_index(surf, geom, gb.shape)
+    ids = np.asarray(idx.bid).reshape(-1)
+    assert idx.bid.shape[1] == TB and idx.num_blocks % SB == 0
+    np.testing.assert_array_equal(np.sort(ids[ids >= 0]), np.arange(geom.num_triangles))
