@@ -33,7 +33,8 @@ _TOP_KEYS = ("name", "scene", "original", "bake", "resolution_scale", "targets",
 _BAKE_KEYS = ("sun_samples", "sky_samples", "seed")
 _TARGET_KEYS = ("name", "ambient", "lights", "gt")
 _SWEEP_KEYS = ("type", "start_deg", "stop_deg", "steps", "elevation_deg", "irradiance", "ambient",
-               "angular_diameter_deg", "fps", "exr")
+               "angular_diameter_deg", "fps", "exr", "video")
+_VIDEO_FORMATS = ("gif", "mp4", "both")
 _SPECULAR_KEYS = ("color", "shininess", "roughness")
 _FIGURES = ("fig3",)
 TIMING_FRAMES = 3
@@ -215,6 +216,7 @@ def resolve_config(raw: dict, path) -> dict:
         if not isinstance(exr, bool):
             ctx.fail("sweep.exr", f"expected true or false, got {exr!r}")
         sw["exr"] = exr
+        sw["video"] = "gif" if w.get("video") is None else ctx.choice(w["video"], "sweep.video", _VIDEO_FORMATS)
         out["sweep"] = sw
     if not out["targets"] and "sweep" not in out:
         ctx.fail("targets", "the config has neither 'targets' nor a 'sweep': nothing to relight")
@@ -362,16 +364,50 @@ def _median_ms(fn, n: int) -> float:
     return float(np.median(ts) * 1e3)
 
 
+def _srgb8(frame) -> np.ndarray:
+    from .io import linear_to_srgb
+
+    return np.round(np.clip(linear_to_srgb(np.clip(frame, 0, 1)), 0, 1) * 255).astype(np.uint8)
+
+
 def _write_gif(path: str, frames: list, fps: float):
     from PIL import Image
 
-    from .io import atomic_path, linear_to_srgb
+    from .io import atomic_path
 
-    imgs = [Image.fromarray(np.round(np.clip(linear_to_srgb(np.clip(f, 0, 1)), 0, 1) * 255).astype(np.uint8))
-            for f in frames]
+    imgs = [Image.fromarray(_srgb8(f)) for f in frames]
     with atomic_path(path) as tmp:
         imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=int(round(1000 / fps)),
                      loop=0)
+
+
+def _write_mp4(path: str, frames: list, fps: float):
+    """MPEG-4 Part 2 (``mp4v``) through OpenCV's bundled FFmpeg. Odd sizes are padded to even by
+    repeating the last row/column (common decoders expect even dimensions, as 4:2:0 chroma does)."""
+    import contextlib
+
+    import cv2
+
+    from .io import atomic_path
+
+    H, W = frames[0].shape[:2]
+    He, We = H + H % 2, W + W % 2
+    with atomic_path(path) as tmp:
+        # FFmpeg picks the container from the extension, which atomic_path's temporary lacks
+        tmp_mp4 = tmp + ".mp4"
+        writer = cv2.VideoWriter(tmp_mp4, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (We, He))
+        try:
+            if not writer.isOpened():
+                raise SceneError("OpenCV cannot open an 'mp4v' video writer here (use sweep.video: gif)", path=path)
+            for f in frames:
+                img = np.pad(_srgb8(f), ((0, He - H), (0, We - W), (0, 0)), mode="edge")
+                writer.write(np.ascontiguousarray(img[..., ::-1]))  # OpenCV wants BGR
+            writer.release()
+            os.replace(tmp_mp4, tmp)
+        finally:
+            writer.release()
+            with contextlib.suppress(OSError):
+                os.remove(tmp_mp4)
 
 
 def run_config(path, overrides=(), outdir: str | None = None) -> str:
@@ -492,7 +528,10 @@ def run_config(path, overrides=(), outdir: str | None = None) -> str:
             if sw["exr"]:
                 write_image(os.path.join(sdir, f"frame_{k:03d}.exr"), img)
             bar.update(k + 1)
-        _write_gif(os.path.join(run_dir, "sweep.gif"), frames, sw["fps"])
+        if sw["video"] in ("gif", "both"):
+            _write_gif(os.path.join(run_dir, "sweep.gif"), frames, sw["fps"])
+        if sw["video"] in ("mp4", "both"):
+            _write_mp4(os.path.join(run_dir, "sweep.mp4"), frames, sw["fps"])
         metrics["sweep"] = {"frames": len(frames), "azimuth_deg": [a for a, _ in steps],
                             "frame_ms_median": float(np.median(ms[1:] if len(ms) > 1 else ms)),
                             "first_frame_ms": ms[0]}

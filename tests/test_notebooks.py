@@ -1,7 +1,13 @@
-"""The notebooks in docs/notebooks run from top to bottom (CI executes them on the bundled scene)."""
+"""The notebooks in docs/notebooks run from top to bottom (CI executes them on the bundled scene).
+
+The walk-through honours ``RELIGHTJAX_NB_SCALE`` (camera and photo downscaled); CI runs it at
+0.25 (160x120 pixels), where it measured 36.97 dB against Mitsuba's ``sun_moved`` render (39.77 dB
+at full size; the unchanged photo scores 22.6 dB).
+"""
 
 import glob
 import os
+import re
 
 import pytest
 
@@ -9,14 +15,33 @@ nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "docs", "notebooks", "*.ipynb")))
+NB_SCALE = "0.25"
+# sun_moved PSNR vs Mitsuba at NB_SCALE: measured 36.97 dB; a broken ratio, bake or resize of the
+# ground truth falls far below (the photo left as it is: 22.6 dB)
+WALKTHROUGH_MIN_PSNR_DB = 34.0
+
+
+def _streams(nb):
+    return "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
+                   if o.get("output_type") == "stream")
+
+
+def test_walkthrough_is_listed():
+    assert "relight_walkthrough.ipynb" in {os.path.basename(p) for p in NOTEBOOKS}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
-def test_notebook_executes(path, tmp_path):
+def test_notebook_executes(path, tmp_path, monkeypatch):
+    monkeypatch.setenv("RELIGHTJAX_NB_SCALE", NB_SCALE)  # the kernel inherits the environment
     nb = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
     client.execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
-    assert any(o.get("output_type") == "stream" and "PSNR" in o.get("text", "")
-               for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    text = _streams(nb)
+    assert "PSNR" in text
+    if os.path.basename(path) == "relight_walkthrough.ipynb":
+        assert f"scale {float(NB_SCALE)}: 160x120 pixels" in text
+        m = re.search(r"PSNR vs Mitsuba \(sun_moved\): ([0-9.]+) dB", text)
+        assert m, text
+        assert float(m.group(1)) > WALKTHROUGH_MIN_PSNR_DB
