@@ -70,9 +70,17 @@ _occ = jax.jit(occluded_directional_soa)
 
 
 def ours_shadow(r, d, frames):
+    """Time ``sun_term`` (through the Relighter's shadow index when it has one) and return the
+    occlusion mask of the brute-force test (the index gives the same on pixels facing the sun)."""
     dj = jnp.asarray(d, jnp.float32)
     t = time_calls(lambda: _sun(r.surf, dj, r.geom), frames)
-    occ = np.asarray(_occ(r.surf.position, dj, r.geom, r.surf.tri))
+    t["index"] = r.surf.index is not None
+    if r.surf.index is not None:
+        from relightjax.accel import occluded_directional_indexed
+
+        occ = np.asarray(jax.jit(occluded_directional_indexed)(r.surf.index, dj))
+    else:
+        occ = np.asarray(_occ(r.surf.position, dj, r.geom, r.surf.tri))
     return t, occ
 
 
@@ -316,7 +324,9 @@ def run_peers(args) -> dict:
     r = prep.relighter
     moved = lights["sun_moved"]
     d = np.asarray(moved.sun_direction[0], np.float32)  # world = internal direction (isotropic scaling)
-    valid = np.asarray(r.surf.valid)
+    # the rays every peer traces: pixels that see geometry and face the sun (the others get
+    # max(0, n.s) = 0 whatever the visibility; ours skips them too)
+    valid = np.asarray(r.surf.valid) & (d @ np.asarray(r.surf.normal) > 0)
     out = {"ours": public(res)}
     log = lambda s: print(s, file=sys.stderr, flush=True)
     log(f"ours: frame {res['frame_ms_sun_moved']:.2f} ms, intensity-only {res['frame_ms_intensity_only']:.2f} ms")

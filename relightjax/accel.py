@@ -40,7 +40,8 @@ from .shadow import orthonormal_basis
 TB = 16  # triangles per block
 SB = 16  # blocks per superblock
 PT = 16  # packet = PT x PT pixels (PT * PT samples otherwise)
-PACKET_BATCH = 32
+PACKET_BATCH = 128  # packets per vmapped batch (measured: 32 -> 128 cut the 102k-triangle 1 MP frame ~35%)
+K1 = 16  # candidate superblocks flattened per chunk
 BOX_SLACK = 1e-5  # internal units (bounding radius 1): the culls stay conservative under rounding
 MIN_TRIANGLES = 256  # below this the fused brute-force pass is faster (benchmarks/peers.py)
 
@@ -52,7 +53,9 @@ class ShadowIndex(eqx.Module):
     ``bw (NB, TB)`` plane offsets, ``bid (NB, TB)`` original triangle ids (-1: padding),
     ``bcull (NB, TB)`` +1/-1: keep only if ``+-n.d > 0`` (closed parts), 0: always keep.
     Packets: ``ppos, pnrm (3, NP, P)``, ``pown (NP, P)`` own triangle, ``pvalid (NP, P)``,
-    ``inv (N,)`` the flat packet slot of each original sample.
+    ``inv (N,)`` the flat packet slot of each original sample. Bounding spheres (centre xyz,
+    radius) of the blocks ``bsph``, superblocks ``ssph`` and packets' valid samples ``psph``
+    (for point lights, whose rays share no direction).
     """
 
     bv: Float[Array, "3 3 NB TB"]
@@ -65,6 +68,9 @@ class ShadowIndex(eqx.Module):
     pown: Int[Array, "NP P"]
     pvalid: Bool[Array, "NP P"]
     inv: Int[Array, " N"]
+    bsph: Float[Array, "4 NB"]
+    ssph: Float[Array, "4 NS"]
+    psph: Float[Array, "4 NP"]
 
     @property
     def num_blocks(self) -> int:
@@ -145,8 +151,26 @@ def _blocks(geom: Geometry, cull: bool):
     orient = closed_part_orientation(geom) if cull else np.zeros(T, np.float32)
     bcull = np.where(real, orient[safe], 0.0).astype(np.float32)
     bv = bv.transpose(0, 2, 1).reshape(3, 3, NB, TB)
+    realb = real.reshape(NB, TB)
+    corners = bv.transpose(2, 3, 0, 1).reshape(NB, TB * 3, 3)  # (NB, TB*3, xyz)
+    cmask = np.repeat(realb, 3, axis=1)
+    bsph = _spheres(corners, cmask)
+    ssph = _spheres(corners.reshape(NB // SB, SB * TB * 3, 3), cmask.reshape(NB // SB, -1))
     return (bv, bn.T.reshape(3, NB, TB), bw.reshape(NB, TB), np.where(real, ids, -1).astype(np.int32).reshape(NB, TB),
-            bcull.reshape(NB, TB))
+            bcull.reshape(NB, TB), bsph, ssph)
+
+
+def _spheres(pts: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Bounding spheres ``(4, G)`` (box centre, max distance, widened by :data:`BOX_SLACK`) of
+    point groups ``pts (G, n, 3)`` over ``mask (G, n)``; an empty group gets radius -1."""
+    pts = pts.astype(np.float64)
+    big = np.where(mask[..., None], pts, np.inf).min(1)
+    small = np.where(mask[..., None], pts, -np.inf).max(1)
+    any_ = mask.any(1)
+    c = 0.5 * (np.where(any_[:, None], big, 0.0) + np.where(any_[:, None], small, 0.0))
+    r = np.sqrt(np.max(np.where(mask, np.sum((pts - c[:, None]) ** 2, -1), 0.0), axis=1))
+    r = np.where(any_, r * (1 + 1e-6) + BOX_SLACK, -1.0)
+    return np.concatenate([c.T, r[None]]).astype(np.float32)
 
 
 def _packet_order(N: int, shape: tuple[int, int] | None):
@@ -169,7 +193,7 @@ def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull
     ``shape (H, W)``: the samples are an image in row-major order (packets become screen
     tiles, much tighter than runs of a row). ``cull_closed``: use the closed-part cull.
     """
-    bv, bn, bw, bid, bcull = _blocks(geom, cull_closed)
+    bv, bn, bw, bid, bcull, bsph, ssph = _blocks(geom, cull_closed)
     N = surf.size
     order, P = _packet_order(N, shape)
     real = order >= 0
@@ -181,8 +205,10 @@ def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull
     NP = order.size // P
     inv = np.empty(N, np.int64)
     inv[order[real]] = np.nonzero(real)[0]
+    psph = _spheres(pos.T.reshape(NP, P, 3), valid.reshape(NP, P))
     j = jnp.asarray
-    return ShadowIndex(bv=j(bv), bn=j(bn), bw=j(bw), bid=j(bid), bcull=j(bcull),
+    return ShadowIndex(bv=j(bv), bn=j(bn), bw=j(bw), bid=j(bid), bcull=j(bcull), bsph=j(bsph), ssph=j(ssph),
+                       psph=j(psph),
                        ppos=j(pos.reshape(3, NP, P).astype(np.float32)),
                        pnrm=j(nrm.reshape(3, NP, P).astype(np.float32)),
                        pown=j(own.reshape(NP, P).astype(np.int32)), pvalid=j(valid.reshape(NP, P)),
@@ -251,36 +277,38 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
     nsb_all = jnp.sum(msb_all, 1)
     order = jnp.argsort(nsb_all)
 
+    NSp = -(-NS // K1) * K1
+    bbox = jnp.stack([bx0, -bx1, by0, -by1, -bh])  # (5, NB): a block passes if all <= the packet's
+
     def one(p):
         qx_, qy_, h_, act_, own = qx[p], qy[p], h[p], act[p], index.pown[p]
         px, py, pz = P3[0, p], P3[1, p], P3[2, p]
-        x0, x1, y0, y1, hmin = x0s[p], x1s[p], y0s[p], y1s[p], hms[p]
-        msb = msb_all[p]
-        sidx = jnp.nonzero(msb, size=NS, fill_value=0)[0]
+        lim = jnp.stack([x1s[p], -x0s[p], y1s[p], -y0s[p], -hms[p]])
+        sidx = jnp.nonzero(msb_all[p], size=NSp, fill_value=0)[0]
         nsb = nsb_all[p]
 
-        def sbody(k, occ):
-            base = sidx[k] * SB
-            sl = lambda a: jax.lax.dynamic_slice(a, (base,), (SB,))
-            mb = (sl(bx0) <= x1) & (sl(bx1) >= x0) & (sl(by0) <= y1) & (sl(by1) >= y0) & (sl(bh) > hmin)
-            bidx = jnp.nonzero(mb, size=SB, fill_value=0)[0] + base
-            nb = jnp.sum(mb)
+        def dense(b, occ):
+            c = coef[b]  # (10, TB)
+            ids = tid[b]
+            for j in range(TB):
+                ax, ay, bx_, by_, cx, cy, nx_, ny_, nz_, w_ = (c[r, j] for r in range(10))
+                uax, uay, ubx, uby, ucx, ucy = ax - qx_, ay - qy_, bx_ - qx_, by_ - qy_, cx - qx_, cy - qy_
+                inside = ((_edge(uax, uay, ubx, uby) >= 0) & (_edge(ubx, uby, ucx, ucy) >= 0)
+                          & (_edge(ucx, ucy, uax, uay) >= 0))
+                occ = occ | (inside & (w_ - (nx_ * px + ny_ * py + nz_ * pz) > 0) & (own != ids[j]))
+            return occ
 
-            def bbody(m, occ):
-                b = bidx[m]
-                c = coef[b]  # (10, TB)
-                ids = tid[b]
-                for j in range(TB):
-                    ax, ay, bx_, by_, cx, cy, nx_, ny_, nz_, w_ = (c[r, j] for r in range(10))
-                    uax, uay, ubx, uby, ucx, ucy = ax - qx_, ay - qy_, bx_ - qx_, by_ - qy_, cx - qx_, cy - qy_
-                    inside = ((_edge(uax, uay, ubx, uby) >= 0) & (_edge(ubx, uby, ucx, ucy) >= 0)
-                              & (_edge(ucx, ucy, uax, uay) >= 0))
-                    occ = occ | (inside & (w_ - (nx_ * px + ny_ * py + nz_ * pz) > 0) & (own != ids[j]))
-                return occ
+        def chunk(ci, occ):
+            # the blocks of the next K1 candidate superblocks, flattened into one list, so a
+            # batch of packets loops over blocks, not over (superblock, block) pairs
+            ids = jax.lax.dynamic_slice(sidx, (ci * K1,), (K1,))
+            ok = ci * K1 + jnp.arange(K1) < nsb
+            blocks = (ids[:, None] * SB + jnp.arange(SB)[None, :]).reshape(-1)  # (K1*SB,)
+            mb = jnp.all(bbox[:, blocks] <= lim[:, None], 0) & jnp.repeat(ok, SB)
+            bl = blocks[jnp.nonzero(mb, size=K1 * SB, fill_value=0)[0]]
+            return jax.lax.fori_loop(0, jnp.sum(mb), lambda m, o: dense(bl[m], o), occ)
 
-            return jax.lax.fori_loop(0, nb, bbody, occ)
-
-        occ = jax.lax.fori_loop(0, nsb, sbody, jnp.zeros(qx_.shape, bool))
+        occ = jax.lax.fori_loop(0, (nsb + K1 - 1) // K1, chunk, jnp.zeros(qx_.shape, bool))
         return occ & act_
 
     occ_sorted = jax.lax.map(one, order, batch_size=PACKET_BATCH)  # (NP, P) in `order`
@@ -292,3 +320,104 @@ def _unsort(rows_sorted, order, inv):
     NP, P = rows_sorted.shape
     rank = jnp.zeros_like(order).at[order].set(jnp.arange(NP, dtype=order.dtype))
     return rows_sorted.reshape(-1)[rank[inv // P] * P + inv % P]
+
+
+def _cone_pass(sph, L, a, cos_a, sin_a, dmax):
+    """Can a segment from ``L`` to a point within the packet cone (axis ``a``, half-angle with
+    ``cos_a``/``sin_a``, points no farther than ``dmax``) meet the spheres ``sph (4, G)``?"""
+    u = sph[:3] - L[:, None]
+    D = jnp.sqrt(jnp.sum(u * u, 0))
+    r = sph[3]
+    sin_b = jnp.clip(r / jnp.maximum(D, 1e-30), 0.0, 1.0)
+    cos_b = jnp.sqrt(1.0 - sin_b * sin_b)
+    cos_ab = cos_a * cos_b - sin_a * sin_b  # cos(alpha + beta), valid while alpha + beta < pi
+    wide = (cos_a * sin_b + sin_a * cos_b < 0) | (cos_ab <= -1)  # alpha + beta >= pi
+    ang = (jnp.sum(a[:, None] * u, 0) >= cos_ab * D - 1e-6) | wide | (D <= r)
+    return ang & (D - r < dmax) & (r >= 0)
+
+
+def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"]) -> Bool[Array, " N"]:
+    """:func:`~relightjax.shadow.occluded_toward_point_soa` of the indexed samples toward the
+    point ``light`` (internal frame), in the samples' original order. Samples facing away from
+    the light and invalid ones are reported unoccluded (callers weight by ``max(0, n.l)``).
+
+    Culls: a block is tested by a packet only if its bounding sphere meets the cone from the
+    light around the packet's bounding sphere, nearer than the packet's farthest point; the
+    closed-part cull is not used (it would need to know whether the light is inside a part).
+    """
+    Lp = light
+    V = index.bv  # (3 corners, 3 xyz, NB, TB)
+    Pc = V - Lp[None, :, None, None]
+    Pn = jnp.roll(Pc, -1, 0)
+
+    def cross(u, v):  # over the xyz axis (1) of (corner, xyz, NB, TB) arrays
+        x = lambda a, k: a[:, k]
+        return jnp.stack([x(u, 1) * x(v, 2) - x(u, 2) * x(v, 1), x(u, 2) * x(v, 0) - x(u, 0) * x(v, 2),
+                          x(u, 0) * x(v, 1) - x(u, 1) * x(v, 0)], 1)
+
+    E = cross(Pc, Pn) - cross(Pn, Pc)  # (3 edges, 3 xyz, NB, TB): exactly antisymmetric per edge
+    vol = jnp.sum(E[0] * Pc[2], 0)
+    sgn = jnp.where(vol >= 0, 1.0, -1.0)
+    E = E * sgn[None, None]
+    ok = (vol != 0) & (index.bid >= 0)
+    sl = index.bn[0] * Lp[0] + index.bn[1] * Lp[1] + index.bn[2] * Lp[2] - index.bw
+    sg = jnp.where(ok & (sl != 0), -jnp.sign(sl), 0.0)
+    nx, ny, nz = index.bn[0] * sg, index.bn[1] * sg, index.bn[2] * sg
+    w = jnp.where(ok & (sl != 0), index.bw * sg, 1.0)
+    tid = jnp.where(ok, index.bid, -2)
+    coef = jnp.concatenate([E.reshape(9, *E.shape[2:]), jnp.stack([nx, ny, nz, w])], 0)  # (13, NB, TB)
+    coef = jnp.moveaxis(coef, 0, 1)  # (NB, 13, TB)
+    NB = coef.shape[0]
+    NS = NB // SB
+
+    P3 = index.ppos
+    Dx, Dy, Dz = P3[0] - Lp[0], P3[1] - Lp[1], P3[2] - Lp[2]
+    act = index.pvalid & (index.pnrm[0] * Dx + index.pnrm[1] * Dy + index.pnrm[2] * Dz < 0)
+    # packet cones from the light
+    u = index.psph[:3] - Lp[:, None]
+    Dp = jnp.sqrt(jnp.sum(u * u, 0))
+    rp = index.psph[3]
+    a_all = u / jnp.maximum(Dp, 1e-30)
+    sin_a = jnp.clip(rp / jnp.maximum(Dp, 1e-30), 0.0, 1.0)
+    inside = Dp <= rp  # the light within the packet's sphere: every direction
+    cos_a = jnp.where(inside, -1.0, jnp.sqrt(1.0 - sin_a * sin_a))
+    sin_a = jnp.where(inside, 0.0, sin_a)
+    dmax = Dp + rp
+    msb_all = jax.vmap(lambda a, ca, sa, dm: _cone_pass(index.ssph, Lp, a, ca, sa, dm))(a_all.T, cos_a, sin_a, dmax)
+    msb_all = msb_all & (rp >= 0)[:, None] & jnp.any(act, 1)[:, None]
+    nsb_all = jnp.sum(msb_all, 1)
+    order = jnp.argsort(nsb_all)
+
+    def one(p):
+        px, py, pz = P3[0, p], P3[1, p], P3[2, p]
+        dx, dy, dz = Dx[p], Dy[p], Dz[p]
+        own, act_ = index.pown[p], act[p]
+        a, ca, sa, dm = a_all[:, p], cos_a[p], sin_a[p], dmax[p]
+        sidx = jnp.nonzero(msb_all[p], size=NS, fill_value=0)[0]
+
+        def sbody(k, occ):
+            base = sidx[k] * SB
+            bs = jax.lax.dynamic_slice(index.bsph, (0, base), (4, SB))
+            mb = _cone_pass(bs, Lp, a, ca, sa, dm)
+            bidx = jnp.nonzero(mb, size=SB, fill_value=0)[0] + base
+
+            def bbody(m, occ):
+                b = bidx[m]
+                c = coef[b]  # (13, TB)
+                ids = tid[b]
+                for j in range(TB):
+                    r = [c[q, j] for q in range(13)]
+                    e1 = r[0] * dx + r[1] * dy + r[2] * dz
+                    e2 = r[3] * dx + r[4] * dy + r[5] * dz
+                    e3 = r[6] * dx + r[7] * dy + r[8] * dz
+                    hit = (e1 >= 0) & (e2 >= 0) & (e3 >= 0) & (r[9] * px + r[10] * py + r[11] * pz - r[12] > 0)
+                    occ = occ | (hit & (own != ids[j]))
+                return occ
+
+            return jax.lax.fori_loop(0, jnp.sum(mb), bbody, occ)
+
+        occ = jax.lax.fori_loop(0, nsb_all[p], sbody, jnp.zeros(px.shape, bool))
+        return occ & act_
+
+    occ_sorted = jax.lax.map(one, order, batch_size=PACKET_BATCH)
+    return _unsort(occ_sorted, order, index.inv)

@@ -111,7 +111,12 @@ def point_term(surf: Surface, position: Float[Array, "3"], geom: Geometry, shado
     cos = jnp.maximum(_dot3(surf.normal, (lx, ly, lz)), 0.0) * jax.lax.rsqrt(r2)
     val = cos / (r2 * jnp.float32(geom.scale) ** 2)
     if shadows:
-        occ = occluded_toward_point_soa(surf.position, position, geom, surf.tri)
+        if surf.index is not None:
+            from .accel import occluded_toward_point_indexed
+
+            occ = occluded_toward_point_indexed(surf.index, position)
+        else:
+            occ = occluded_toward_point_soa(surf.position, position, geom, surf.tri)
         val = jnp.where(occ, 0.0, val)
     return jnp.where(surf.valid, val, 0.0)
 

@@ -19,7 +19,7 @@ import trimesh
 from relightjax.accel import MIN_TRIANGLES, SB, TB, build_index, closed_part_orientation, occluded_directional_indexed
 from relightjax.bake import BakeOptions, bake, surface_from_gbuffer
 from relightjax.geometry import prepare_geometry
-from relightjax.irradiance import Surface, sky_visibility, sphere_directions, sun_term
+from relightjax.irradiance import Surface, point_term, sky_visibility, sphere_directions, sun_term
 from relightjax.lights import Lighting
 from relightjax.raster import rasterize
 from relightjax.relight import Relighter
@@ -163,3 +163,34 @@ def test_blocks_cover_every_triangle_once(clutter):
     ids = np.asarray(idx.bid).reshape(-1)
     assert idx.bid.shape[1] == TB and idx.num_blocks % SB == 0
     np.testing.assert_array_equal(np.sort(ids[ids >= 0]), np.arange(geom.num_triangles))
+
+
+_point = jax.jit(point_term)
+
+
+@pytest.mark.parametrize("tiles", [True, False])
+def test_point_term_equals_brute_force_bit_for_bit(clutter, tiles):
+    geom, gb, surf = clutter
+    idx_surf = surf.with_index(geom, gb.shape if tiles else None, force=True)
+    # above the clutter, low and among the boxes, inside the sphere's bounding box, far away
+    for lw in ([0.5, 0.5, 3.0], [2.0, -1.0, 0.4], [0.5, -0.3, 2.5], [-30.0, 20.0, 25.0], [0.0, 0.0, -2.0]):
+        L = jnp.asarray(geom.to_internal(np.asarray(lw)))
+        ref = np.asarray(_point(surf, L, geom))
+        got = np.asarray(_point(idx_surf, L, geom))
+        np.testing.assert_array_equal(got, ref)
+    assert np.sum((ref == 0) & np.asarray(surf.valid)) > 20
+
+
+def test_point_light_watertight_on_edges_like_brute_force():
+    from test_shadow import LIGHTS
+
+    geom, on_edge, _ = grid_targets(20, 0.25)
+    for light in LIGHTS:
+        light = np.asarray(light, np.float32)
+        p = (light + np.float32(1.7) * (on_edge - light)).astype(np.float32)
+        n = -(p - light) / np.linalg.norm(p - light, axis=1, keepdims=True)  # facing the light
+        surf = Surface.from_points(p, n, offset=False)
+        from relightjax.accel import occluded_toward_point_indexed
+
+        occ = np.asarray(jax.jit(occluded_toward_point_indexed)(build_index(surf, geom), jnp.asarray(light)))
+        assert occ.all(), f"{(~occ).sum()} of {occ.size} seam rays toward a point light leak"
