@@ -3,3 +3,19 @@ import sys
 
 # the tests import shared analytic scenes from tests/scenes.py
 sys.path.insert(0, os.path.dirname(__file__))
+
+import pytest
+
+
+def pytest_addoption(parser):
+    parser.addoption("--run-slow", action="store_true", default=False,
+                     help="also run tests marked slow (24 MP, a million triangles: minutes each)")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--run-slow") or os.environ.get("RELIGHTJAX_RUN_SLOW") == "1":
+        return
+    skip = pytest.mark.skip(reason="slow: run with --run-slow (or RELIGHTJAX_RUN_SLOW=1)")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
