@@ -93,34 +93,8 @@ def _morton3(q: np.ndarray) -> np.ndarray:
 
 
 def closed_part_orientation(geom: Geometry) -> np.ndarray:
-    """Per triangle: +1 if its part is a closed, consistently wound surface wound outward, -1 if
-    wound inward, 0 if the part is open (or cannot be checked). Corners are welded by exact
-    float32 coordinates (shared vertices of the source mesh are bit-identical)."""
-    import trimesh
-
-    T = geom.num_triangles
-    out = np.zeros(T, np.float32)
-    if T == 0:
-        return out
-    V = np.stack([np.asarray(geom.v0), np.asarray(geom.v1), np.asarray(geom.v2)], 1)  # (T, 3, 3)
-    part = np.asarray(geom.part)
-    for p in np.unique(part):
-        sel = np.nonzero(part == p)[0]
-        if sel.size < 4:
-            continue
-        pts = V[sel].reshape(-1, 3)
-        uniq, faces = np.unique(pts, axis=0, return_inverse=True)
-        faces = faces.reshape(-1, 3)
-        try:
-            m = trimesh.Trimesh(uniq.astype(np.float64), faces, process=False)
-            if not (m.is_watertight and m.is_winding_consistent):
-                continue
-            vol = float(m.volume)
-        except Exception:  # noqa: BLE001 - any failure means "not provably closed": no cull
-            continue
-        if np.isfinite(vol) and vol != 0:
-            out[sel] = 1.0 if vol > 0 else -1.0
-    return out
+    """:func:`relightjax.geometry.closed_part_orientation` of ``geom`` (its ``orient`` field)."""
+    return np.asarray(geom.orient)
 
 
 def _blocks(geom: Geometry, cull: bool):
@@ -148,7 +122,7 @@ def _blocks(geom: Geometry, cull: bool):
     bv = np.where(real[None, :, None], v[:, safe], 0.0).astype(np.float32)  # (3, NB*TB, 3)
     bn = np.where(real[:, None], np.asarray(geom.normal)[safe], 0.0).astype(np.float32)
     bw = np.where(real, np.asarray(geom.plane)[safe], -1.0).astype(np.float32)
-    orient = closed_part_orientation(geom) if cull else np.zeros(T, np.float32)
+    orient = np.asarray(geom.orient) if cull else np.zeros(T, np.float32)
     bcull = np.where(real, orient[safe], 0.0).astype(np.float32)
     bv = bv.transpose(0, 2, 1).reshape(3, 3, NB, TB)
     realb = real.reshape(NB, TB)
@@ -221,11 +195,18 @@ def _edge(ux, uy, vx, vy):
     return (ux * vy - uy * vx) - (vx * uy - vy * ux)
 
 
-def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"]) -> Bool[Array, " N"]:
+def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"], *, skip_away: bool = True,
+                                 height_cull: bool = True, closed_cull: bool = True) -> Bool[Array, " N"]:
     """:func:`~relightjax.shadow.occluded_directional_soa` of the indexed samples toward unit
     ``direction`` (internal frame), in the samples' original order. Samples facing away from
     ``direction`` (``n.d <= 0``) and invalid ones are reported unoccluded: callers multiply by
-    ``max(0, n.d)`` and ``valid``."""
+    ``max(0, n.d)`` and ``valid``.
+
+    The keyword switches (static) turn single culls off, for measuring what each saves
+    (``benchmarks/skips.py``): ``skip_away`` (samples facing away test nothing; off, they are
+    tested like the others), ``height_cull`` (a block must reach above the packet's lowest
+    sample), ``closed_cull`` (closed parts keep only light-facing triangles).
+    """
     d = direction
     e1, e2 = orthonormal_basis(d)
     V = index.bv  # (3 corners, 3 xyz, NB, TB)
@@ -237,7 +218,9 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
     X = jnp.stack([X[0], jnp.where(flip, X[2], X[1]), jnp.where(flip, X[1], X[2])])
     Y = jnp.stack([Y[0], jnp.where(flip, Y[2], Y[1]), jnp.where(flip, Y[1], Y[2])])
     nd = index.bn[0] * d[0] + index.bn[1] * d[1] + index.bn[2] * d[2]
-    live = (area2 != 0) & (nd != 0) & (index.bid >= 0) & (index.bcull * nd >= 0)
+    live = (area2 != 0) & (nd != 0) & (index.bid >= 0)
+    if closed_cull:
+        live = live & (index.bcull * nd >= 0)
     sd = jnp.where(live, jnp.sign(nd), 0.0)
     nx, ny, nz = index.bn[0] * sd, index.bn[1] * sd, index.bn[2] * sd
     w = jnp.where(live, index.bw * sd, -1.0)
@@ -262,7 +245,12 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
     qx = P3[0] * e1[0] + P3[1] * e1[1] + P3[2] * e1[2]  # (NP, P)
     qy = P3[0] * e2[0] + P3[1] * e2[1] + P3[2] * e2[2]
     h = P3[0] * d[0] + P3[1] * d[1] + P3[2] * d[2]
-    act = index.pvalid & (index.pnrm[0] * d[0] + index.pnrm[1] * d[1] + index.pnrm[2] * d[2] > 0)
+    act = index.pvalid
+    if skip_away:
+        act = act & (index.pnrm[0] * d[0] + index.pnrm[1] * d[1] + index.pnrm[2] * d[2] > 0)
+    if not height_cull:
+        bh = jnp.where(jnp.isfinite(bh), jnp.inf, bh)
+        sh = jnp.where(jnp.isfinite(sh), jnp.inf, sh)
 
     def box(qx_, qy_, h_, act_):
         return (jnp.min(jnp.where(act_, qx_, inf), -1), jnp.max(jnp.where(act_, qx_, -inf), -1),

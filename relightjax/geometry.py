@@ -22,6 +22,8 @@ class Geometry(eqx.Module):
     ``normal . v0`` (from float64: plane-side tests stay well conditioned for small triangles,
     unlike triple products); ``part (T,)`` int32 part index.
     ``centre (3,)`` and ``scale`` (float) map back: ``world = internal * scale + centre``.
+    ``short_loop`` (static): the open triangles plus half the closed ones - how many a
+    directional shadow test usually keeps after the closed-part cull.
     """
 
     v0: Float[Array, "T 3"]
@@ -30,8 +32,11 @@ class Geometry(eqx.Module):
     normal: Float[Array, "T 3"]
     plane: Float[Array, " T"]
     part: Int[Array, " T"]
+    orient: Float[Array, " T"]
     centre: tuple[float, float, float] = eqx.field(static=True)
     scale: float = eqx.field(static=True)
+    short_loop: int = eqx.field(static=True, default=0)  # open + half the closed triangles
+
 
     @property
     def num_triangles(self) -> int:
@@ -44,6 +49,37 @@ class Geometry(eqx.Module):
 
     def to_world(self, points_internal) -> np.ndarray:
         return np.asarray(points_internal, np.float64) * self.scale + np.asarray(self.centre)
+
+
+def closed_part_orientation(v0, v1, v2, part) -> np.ndarray:
+    """Per triangle ``(T,)`` float32: +1 if its part is a closed (watertight), consistently wound
+    surface wound outward (positive volume), -1 if wound inward, 0 if open or not checkable.
+    Corners are welded by exact float32 coordinates (shared vertices of the source mesh are
+    bit-identical after :func:`prepare_geometry`'s single cast).
+
+    Not handled (documented): a self-intersecting closed part whose sample points lie where its
+    winding number is negative.
+    """
+    import trimesh
+
+    V = np.stack([np.asarray(v0), np.asarray(v1), np.asarray(v2)], 1)  # (T, 3, 3)
+    part = np.asarray(part)
+    out = np.zeros(len(V), np.float32)
+    for p in np.unique(part):
+        sel = np.nonzero(part == p)[0]
+        if sel.size < 4:
+            continue
+        uniq, faces = np.unique(V[sel].reshape(-1, 3), axis=0, return_inverse=True)
+        try:
+            m = trimesh.Trimesh(uniq.astype(np.float64), faces.reshape(-1, 3), process=False)
+            if not (m.is_watertight and m.is_winding_consistent):
+                continue
+            vol = float(m.volume)
+        except Exception:  # noqa: BLE001 - any failure means "not provably closed": no cull
+            continue
+        if np.isfinite(vol) and vol != 0:
+            out[sel] = 1.0 if vol > 0 else -1.0
+    return out
 
 
 def prepare_geometry(vertices, faces, face_part=None) -> Geometry:
@@ -69,5 +105,8 @@ def prepare_geometry(vertices, faces, face_part=None) -> Geometry:
     # plane offset of the float32 corners, so the plane passes through the corners that are used
     a32, n32 = a.astype(np.float32).astype(np.float64), n.astype(np.float32).astype(np.float64)
     w = np.sum(n32 * (a32 + b.astype(np.float32) + c.astype(np.float32)) / 3.0, axis=1)
+    a32, b32, c32 = a.astype(np.float32), b.astype(np.float32), c.astype(np.float32)
+    orient = closed_part_orientation(a32, b32, c32, part)
     return Geometry(v0=f32(a), v1=f32(b), v2=f32(c), normal=f32(n), plane=f32(w), part=jnp.asarray(part),
-                    centre=tuple(float(x) for x in centre), scale=scale)
+                    orient=jnp.asarray(orient), centre=tuple(float(x) for x in centre), scale=scale,
+                    short_loop=int(np.sum(orient == 0) + (np.sum(orient != 0) + 1) // 2))

@@ -97,7 +97,8 @@ def _occluded_directional(surf: Surface, direction, geom: Geometry):
 
         # the index skips samples facing away (callers weight by max(0, n.d) = 0 there)
         return occluded_directional_indexed(surf.index, direction)
-    return occluded_directional_soa(surf.position, direction, geom, surf.tri)
+    active = surf.valid & (_dot3(surf.normal, direction) > 0)
+    return occluded_directional_soa(surf.position, direction, geom, surf.tri, active)
 
 
 def point_term(surf: Surface, position: Float[Array, "3"], geom: Geometry, shadows: bool = True) -> Float[Array, " N"]:

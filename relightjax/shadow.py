@@ -66,34 +66,52 @@ def _reduce_over_triangles(
     hit_fn: Callable[[tuple[Array, ...], Array], Array],
     n: int,
     never: tuple[float, ...],
+    live: Bool[Array, " T"] | None = None,
+    short: int = 0,
 ) -> Bool[Array, " N"]:
     """OR of ``hit_fn(triangle_coeffs, i)`` over triangles; ``coeffs`` are (T,) arrays.
 
-    ``never`` gives coefficient values of a padding triangle that can never be hit.
+    ``never`` gives coefficient values of a padding triangle that can never be hit. ``live``
+    (optional): triangles that may hit at all this call (the others' coefficients must already
+    be ``never``-like); the live ones are moved to the front and only as many are looped over as
+    needed - ``short`` iterations of the unrolled loop when at most that many are live
+    (``lax.cond`` between two compiled lengths), or as many blocks of the scan as hold live
+    triangles.
     """
     T = coeffs[0].shape[0]
     occ = jnp.zeros((n,), bool)
     if T == 0:
         return occ
+    ids = jnp.arange(T, dtype=jnp.int32)
+    if live is not None:
+        ids = jnp.argsort(~live, stable=True).astype(jnp.int32)  # live first, in id order
+        coeffs = tuple(c[ids] for c in coeffs)
+        count = jnp.sum(live.astype(jnp.int32))
     if T <= UNROLL_MAX:
-        for i in range(T):
-            occ = occ | hit_fn(tuple(c[i] for c in coeffs), jnp.int32(i))
-        return occ
+        def unrolled(k):
+            o = occ
+            for i in range(k):
+                o = o | hit_fn(tuple(c[i] for c in coeffs), ids[i])
+            return o
+
+        if live is None or not 0 < short < T:
+            return unrolled(T)
+        return jax.lax.cond(count <= short, lambda: unrolled(short), lambda: unrolled(T))
     nb = -(-T // BLOCK)
     pad = nb * BLOCK - T
     blocks = tuple(
         jnp.concatenate([c, jnp.full((pad,), v, c.dtype)]).reshape(nb, BLOCK) for c, v in zip(coeffs, never)
     )
-    base = jnp.arange(nb, dtype=jnp.int32) * BLOCK
+    bids = jnp.concatenate([ids, jnp.full((pad,), -1, jnp.int32)]).reshape(nb, BLOCK)
 
-    def body(occ, blk):
-        cs, b0 = blk
+    def body(k, occ):
+        cs = tuple(b[k] for b in blocks)
         for j in range(BLOCK):
-            occ = occ | hit_fn(tuple(c[j] for c in cs), b0 + j)
-        return occ, None
+            occ = occ | hit_fn(tuple(c[j] for c in cs), bids[k, j])
+        return occ
 
-    occ, _ = jax.lax.scan(body, occ, (blocks, base))
-    return occ
+    nlive = nb if live is None else (count + BLOCK - 1) // BLOCK
+    return jax.lax.fori_loop(0, nlive, body, occ)
 
 
 def orthonormal_basis(d: Float[Array, "3"]) -> tuple[Array, Array]:
@@ -111,10 +129,11 @@ def occluded_directional(
     direction: Float[Array, "3"],
     geom: Geometry,
     ignore_tri: Int[Array, " N"] | None = None,
+    active: Bool[Array, " N"] | None = None,
 ) -> Bool[Array, " N"]:
     """True where the ray from ``points`` toward ``direction`` (unit, internal frame) hits a
     triangle; see :func:`occluded_directional_soa` (the same on ``(3, N)`` coordinates)."""
-    return occluded_directional_soa(points.T, direction, geom, ignore_tri)
+    return occluded_directional_soa(points.T, direction, geom, ignore_tri, active)
 
 
 def occluded_directional_soa(
@@ -122,6 +141,7 @@ def occluded_directional_soa(
     direction: Float[Array, "3"],
     geom: Geometry,
     ignore_tri: Int[Array, " N"] | None = None,
+    active: Bool[Array, " N"] | None = None,
 ) -> Bool[Array, " N"]:
     """True where the ray from ``points`` toward ``direction`` (unit, internal frame) hits a triangle.
 
@@ -129,6 +149,14 @@ def occluded_directional_soa(
     normal to ``direction``; a 2D inside test with exactly antisymmetric edge functions and a
     plane-depth comparison (occluder nearer the light than the point). ``points`` should already
     be offset (:func:`offset_points`); ``ignore_tri`` (the point's own triangle) is skipped.
+
+    Culls (exact): edge-on and degenerate triangles; in closed parts (``geom.orient``) the
+    triangles whose outward normal faces away from the sun (a ray that meets a closed surface
+    leaves it through a light-facing face); with ``active`` (the points whose result is used,
+    e.g. valid and facing the sun) and more than ``UNROLL_MAX`` triangles, the triangles that
+    reach no higher along ``direction`` than the lowest active point (a ground plane under
+    everything). Results for points outside ``active`` may then be wrong - callers must not use
+    them.
     """
     d = direction
     e1, e2 = orthonormal_basis(d)
@@ -149,12 +177,19 @@ def occluded_directional_soa(
     # triangles, unlike interpolating a depth through the edge functions); degenerate and
     # edge-on triangles get w = -1, n = 0: never hit
     nd = geom.normal @ d
-    live = ok & (nd != 0)
+    live = ok & (nd != 0) & (geom.orient * nd >= 0)
+    px, py, pz = points[0], points[1], points[2]
+    if active is not None and geom.num_triangles > UNROLL_MAX:
+        # only where it can skip whole blocks of the scan: on the unrolled path the extra pass
+        # over the points cost more than the triangles it removed (measured on the demo scene)
+        h = px * d[0] + py * d[1] + pz * d[2]
+        hmin = jnp.min(jnp.where(active, h, jnp.inf))
+        top = jnp.max(V[..., 0] * d[0] + V[..., 1] * d[1] + V[..., 2] * d[2], 0)  # (T,) highest corner
+        live = live & (top + 1e-5 > hmin)  # internal units: slack far above the rounding of h
     sd = jnp.where(live, jnp.sign(nd), 0.0).astype(X.dtype)
     nx, ny, nz = (geom.normal[:, k] * sd for k in range(3))
     w = jnp.where(live, geom.plane * sd, -1.0)
 
-    px, py, pz = points[0], points[1], points[2]
     qx = px * e1[0] + py * e1[1] + pz * e1[2]
     qy = px * e2[0] + py * e2[1] + pz * e2[2]
     ign = ignore_tri
@@ -175,7 +210,7 @@ def occluded_directional_soa(
 
     coeffs = (X[0], Y[0], X[1], Y[1], X[2], Y[2], nx, ny, nz, w)
     never = (0.0,) * 9 + (-1.0,)
-    return _reduce_over_triangles(coeffs, hit, points.shape[1], never)
+    return _reduce_over_triangles(coeffs, hit, points.shape[1], never, live, geom.short_loop)
 
 
 def _cone_coeffs(geom: Geometry, apex: Float[Array, "3"]):

@@ -194,3 +194,28 @@ def test_point_light_watertight_on_edges_like_brute_force():
 
         occ = np.asarray(jax.jit(occluded_toward_point_indexed)(build_index(surf, geom), jnp.asarray(light)))
         assert occ.all(), f"{(~occ).sum()} of {occ.size} seam rays toward a point light leak"
+
+
+@pytest.mark.parametrize("n_boxes", [3, 30])  # 38 triangles: the unrolled path; 362: the scan
+def test_brute_force_culls_change_nothing_that_is_used(n_boxes):
+    # the closed-part cull (boxes are closed) and the height cull of the brute-force pass give
+    # the uncull result on every sample that faces the sun
+    import dataclasses
+
+    rng = np.random.default_rng(5)
+    parts = [quad([[-6, -6, 0], [6, -6, 0], [6, 6, 0], [-6, 6, 0]])]
+    for _ in range(n_boxes):
+        c, s = rng.uniform(-3, 3, 2), rng.uniform(0.2, 0.8, 3)
+        parts.append(box([c[0] - s[0], c[1] - s[1], 0], [c[0] + s[0], c[1] + s[1], 2 * s[2]]))
+    V, F, P = concat(*parts)
+    geom = prepare_geometry(V, F, P)
+    assert np.all(np.asarray(geom.orient)[np.asarray(P) > 0] == 1) and np.all(np.asarray(geom.orient)[np.asarray(P) == 0] == 0)
+    plain = dataclasses.replace(geom, orient=jnp.zeros_like(geom.orient), short_loop=0)
+    assert geom.short_loop == 2 + 6 * n_boxes  # the ground, half of every box
+    gb = rasterize(geom, look_at_camera([8, -9, 7], [0, 0, 0.5], 96, 72, 80.0))
+    surf = surface_from_gbuffer(gb)
+    for d in (unit([0.3, 0.2, 1.0]), unit([-0.8, 0.4, 0.25]), unit([0.05, -0.9, 0.1])):
+        a = np.asarray(_sun(surf, jnp.asarray(d), geom))
+        b = np.asarray(_sun(surf, jnp.asarray(d), plain))
+        assert np.sum((a == 0) & np.asarray(surf.valid) & (np.asarray(surf.normal).T @ d > 0)) > 10
+        np.testing.assert_array_equal(a, b)
