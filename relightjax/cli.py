@@ -7,7 +7,9 @@ traceback; outputs are written atomically, so a failed run leaves no half-writte
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import secrets
 import sys
 
 from .errors import NumericalError, SceneError
@@ -23,7 +25,34 @@ def _check_output_image(path: str, flag: str = "-o") -> str:
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise SceneError(f"the output folder {folder!r} does not exist", key=flag)
+    if os.path.isdir(path):
+        raise SceneError(f"the output path {path!r} is a folder (expected an image file name)", key=flag)
     return path
+
+
+def _write_images(outputs) -> None:
+    """Write ``[(path, image), ...]`` all or nothing: each image goes to a hidden temporary file
+    beside its target (same extension, so the format is right), and only when every write has
+    succeeded are they renamed onto the targets; a failure removes the temporaries."""
+    from .io import write_image
+
+    done = []
+    try:
+        for path, img in outputs:
+            folder, name = os.path.split(os.path.abspath(path))
+            tmp = os.path.join(folder, f".{name}.{secrets.token_hex(6)}{os.path.splitext(name)[1]}")
+            done.append((tmp, path))
+            try:
+                write_image(tmp, img)
+            except SceneError as e:  # name the file the user asked for, not the temporary
+                raise SceneError(e.detail, path=path) from None
+        for tmp, path in done:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in done:
+            with contextlib.suppress(OSError):
+                os.remove(tmp)
+        raise
 
 
 def _bake_options(args):
@@ -38,7 +67,6 @@ def _bake_options(args):
 
 
 def cmd_relight(args) -> int:
-    from .io import write_image
     from .pipeline import prepare
     from .scene import load_lighting, load_scene
 
@@ -58,9 +86,7 @@ def cmd_relight(args) -> int:
         original, _ = _estimate(scene, args.original)
     prep = prepare(scene, original=original, options=options)
     relit, aux = prep.relighter(target, return_aux=True)
-    write_image(args.output, relit)
-    if args.ratio:
-        write_image(args.ratio, aux["ratio"])
+    _write_images([(args.output, relit)] + ([(args.ratio, aux["ratio"])] if args.ratio else []))
     print(f"wrote {args.output}")
     return 0
 
@@ -87,6 +113,8 @@ def cmd_fit(args) -> int:
         raise SceneError(f"expected a lighting file name ending in .yaml, got {args.output!r}", key="-o")
     if not os.path.isdir(os.path.dirname(os.path.abspath(args.output))):
         raise SceneError("the output folder does not exist", key="-o")
+    if os.path.isdir(args.output):
+        raise SceneError(f"the output path {args.output!r} is a folder (expected a lighting file name)", key="-o")
     scene = load_scene(args.scene)
     t0 = time.perf_counter()
     lighting, info = _estimate(scene, args.method)

@@ -11,7 +11,10 @@ Every computation in ``relightjax`` is in linear (scene-referred) RGB (SCENE_FOR
   leaves neither the output nor the temporary behind.
 
 Every failure caused by the file (missing, truncated, unsupported) is a :class:`SceneError`
-naming the file.
+naming the file. A truncated JPEG, which the decoder would silently pad with grey, is one too.
+What the C decoders print on the process's stderr while reading (``libpng error: ...``) is
+swallowed: the same text reaches the SceneError through OpenImageIO's error queue, so a CLI
+run still reports one sentence.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+import sys
 from typing import Iterator
 
 import colour
@@ -30,6 +34,7 @@ from .errors import SceneError
 __all__ = [
     "read_image",
     "read_mask",
+    "image_orientation",
     "write_image",
     "linear_to_srgb",
     "srgb_to_linear",
@@ -80,8 +85,49 @@ def _oiio_error(buf_or_out) -> str:
     return "; ".join(lines) or "unknown OpenImageIO error"
 
 
-def _read_buf(path: str) -> "oiio.ImageBuf":
-    """Read the first subimage as float with EXIF orientation applied."""
+@contextlib.contextmanager
+def _quiet_c_stderr() -> Iterator[None]:
+    """Swallow what C libraries write to file descriptor 2 (libpng prints its errors there
+    besides returning them to OpenImageIO). Python-level ``sys.stderr`` output is flushed first;
+    if the descriptor cannot be duplicated, nothing is redirected."""
+    with contextlib.suppress(Exception):
+        sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _check_jpeg_complete(path: str) -> None:
+    """libjpeg pads a truncated JPEG with grey and ImageBuf reports success; a direct decode
+    with ImageInput keeps the decoder's complaint ("Premature end of JPEG file")."""
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise SceneError(f"cannot read the image ({_oiio_error(oiio)})", path=path)
+    try:
+        px = inp.read_image(0, 0, 0, -1, oiio.UINT8)
+        err = inp.geterror()
+    finally:
+        inp.close()
+    if px is None or err:
+        why = (err or "").strip() or _oiio_error(inp)
+        raise SceneError(f"the JPEG data is truncated or corrupt ({'; '.join(why.splitlines())})", path=path)
+
+
+def _read_buf(path: str):
+    """Read the first subimage as float with EXIF orientation applied: ``(buf, stored_linear)``.
+
+    ``stored_linear`` is the colour-space guess from the *file* (EXR/HDR/PFM, or float/half
+    samples): it is taken before the reorientation, whose output buffer is float and has no
+    file format (so an oriented 8-bit JPEG would otherwise pass for linear data)."""
     if not os.path.exists(path):
         raise SceneError("image file not found", path=path)
     if not os.path.isfile(path):
@@ -90,16 +136,36 @@ def _read_buf(path: str) -> "oiio.ImageBuf":
     # Keep RGB as stored: by default OIIO premultiplies unassociated (PNG/TIFF) alpha on read,
     # which would darken semi-transparent pixels once the alpha is dropped.
     config.attribute("oiio:UnassociatedAlpha", 1)
-    buf = oiio.ImageBuf(path, 0, 0, config)
-    ok = buf.read(subimage=0, miplevel=0, force=True, convert=oiio.FLOAT)
-    if not ok or buf.has_error:
-        raise SceneError(f"cannot read the image ({_oiio_error(buf)})", path=path)
-    if buf.orientation != 1:
-        out = oiio.ImageBufAlgo.reorient(buf)
-        if out.has_error:
-            raise SceneError(f"cannot apply the EXIF orientation ({_oiio_error(out)})", path=path)
-        buf = out
-    return buf
+    with _quiet_c_stderr():
+        buf = oiio.ImageBuf(path, 0, 0, config)
+        ok = buf.read(subimage=0, miplevel=0, force=True, convert=oiio.FLOAT)
+        if not ok or buf.has_error:
+            raise SceneError(f"cannot read the image ({_oiio_error(buf)})", path=path)
+        if buf.file_format_name == "jpeg":
+            _check_jpeg_complete(path)
+        stored_linear = (buf.file_format_name in _LINEAR_FORMATS
+                         or buf.nativespec().format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE))
+        if buf.orientation != 1:
+            out = oiio.ImageBufAlgo.reorient(buf)
+            if out.has_error:
+                raise SceneError(f"cannot apply the EXIF orientation ({_oiio_error(out)})", path=path)
+            buf = out
+    return buf, stored_linear
+
+
+def image_orientation(path) -> int:
+    """The EXIF orientation tag of an image file (1 = as stored, 6 = rotate 90 degrees clockwise
+    to display, ...; 1 when absent or unreadable). :func:`read_image` applies it."""
+    path = os.fspath(path)
+    with _quiet_c_stderr():
+        inp = oiio.ImageInput.open(path)
+        if inp is None:
+            oiio.geterror()  # do not leak the message into a later call
+            return 1
+        try:
+            return int(inp.spec().get_int_attribute("Orientation", 1))
+        finally:
+            inp.close()
 
 
 def _select_rgb(pixels: np.ndarray, names: tuple, alpha: int, path: str) -> np.ndarray:
@@ -129,7 +195,7 @@ def read_image(path, colorspace: str | None = None, return_invalid: bool = False
     path = os.fspath(path)
     if colorspace is not None and colorspace not in _COLORSPACES:
         raise SceneError(f"colorspace must be 'linear' or 'srgb', got {colorspace!r}", path=path)
-    buf = _read_buf(path)
+    buf, stored_linear = _read_buf(path)
     spec = buf.spec()
     try:
         pixels = np.asarray(buf.get_pixels(oiio.FLOAT), np.float32)
@@ -143,9 +209,7 @@ def read_image(path, colorspace: str | None = None, return_invalid: bool = False
     img = np.ascontiguousarray(img, np.float32)
 
     if colorspace is None:
-        native = buf.nativespec().format.basetype
-        is_float = native in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
-        colorspace = "linear" if (buf.file_format_name in _LINEAR_FORMATS or is_float) else "srgb"
+        colorspace = "linear" if stored_linear else "srgb"
 
     invalid = ~np.all(np.isfinite(img), axis=-1)
     if invalid.any():
@@ -164,7 +228,7 @@ def read_mask(path) -> np.ndarray:
     mask lines up with a photo read by :func:`read_image`.
     """
     path = os.fspath(path)
-    buf = _read_buf(path)
+    buf, _ = _read_buf(path)
     spec = buf.spec()
     pixels = np.asarray(buf.get_pixels(oiio.FLOAT), np.float32)
     if pixels.ndim == 2:

@@ -25,7 +25,7 @@ import yaml
 
 from .camera import Camera
 from .errors import SceneError
-from .io import atomic_path, read_image, read_mask
+from .io import atomic_path, image_orientation, read_image, read_mask
 from .lights import Lighting
 from .mesh import Mesh, load_mesh
 
@@ -114,6 +114,10 @@ def _load_yaml(path: str):
         mark = exc.problem_mark or exc.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         what = exc.problem or exc.context or "invalid YAML"
+        if isinstance(exc, yaml.constructor.ConstructorError):  # well-formed, but not allowed
+            if "constructor for the tag" in what:
+                what += " (the file is read as plain data: tags that build objects are refused)"
+            raise SceneError(f"YAML error{where}: {what}", path=path) from None
         raise SceneError(f"YAML syntax error{where}: {what}", path=path) from None
     except (yaml.YAMLError, ValueError, TypeError, RecursionError) as exc:
         raise SceneError(f"cannot parse the YAML ({type(exc).__name__}: {exc})", path=path) from None
@@ -346,8 +350,9 @@ def _parse_camera(ctx: _Ctx, value) -> Camera:
     if not np.allclose(M[3], [0, 0, 0, 1], rtol=0, atol=1e-12):
         ctx.fail("camera.world_to_camera", f"expected the last row [0, 0, 0, 1], got {M[3].tolist()}")
     R = M[:3, :3]
-    err = float(np.max(np.abs(R @ R.T - np.eye(3))))
-    if err > _ROT_TOL:
+    with np.errstate(over="ignore", invalid="ignore"):  # huge entries: err = inf, reported below
+        err = float(np.max(np.abs(R @ R.T - np.eye(3))))
+    if not err <= _ROT_TOL:  # NaN-safe (inf - inf in the product of huge entries)
         ctx.fail("camera.world_to_camera", f"expected an orthonormal rotation in the upper-left 3x3 "
                  f"(|R R^T - I| = {err:.2g} > {_ROT_TOL:g}); it is not orthonormalised for you")
     if np.linalg.det(R) < 0:
@@ -421,7 +426,11 @@ def load_scene(path) -> Scene:
     photo, invalid = _wrap(ctx, "image", read_image, image_path, colorspace, return_invalid=True)
     h, w = photo.shape[:2]
     if (w, h) != (camera.width, camera.height):
-        ctx.fail("image", f"the image {image_path} is {w}x{h} (width x height) but camera.width x "
+        orient = image_orientation(image_path)
+        # the loader shows the image as displayed; say so when the file stores it rotated
+        why = (f" after applying its EXIF orientation tag {orient} (stored {h}x{w})" if orient in (5, 6, 7, 8)
+               else f" after applying its EXIF orientation tag {orient}" if orient != 1 else "")
+        ctx.fail("image", f"the image {image_path} is {w}x{h} (width x height){why} but camera.width x "
                  f"camera.height is {camera.width}x{camera.height}")
 
     calibration = None

@@ -93,3 +93,123 @@ def test_bad_input_one_sentence_exit_2_no_output(bundle, tmp_path, argv, needle)
     assert len(lines) == 1, p.stderr
     assert "Traceback" not in p.stderr and needle in lines[0]
     assert not any(f.name.startswith("out") or f.name.startswith(".out") for f in tmp_path.iterdir())
+
+
+# ----------------------------------------------------------------------------- issue 6 additions
+@pytest.fixture(scope="module")
+def bad_bundle(bundle, tmp_path_factory):
+    """The bundle plus broken files, each named by a scene or lighting file of its own."""
+    import shutil
+
+    import trimesh
+
+    d = tmp_path_factory.mktemp("bad")
+    for f in bundle.iterdir():
+        shutil.copy(f, d / f.name)
+    scene = yaml.safe_load((bundle / "scene.yaml").read_text())
+
+    def variant(name, **changes):
+        s = yaml.safe_load(yaml.safe_dump(scene))
+        for k, v in changes.items():
+            node, keys = s, k.split(".")
+            for kk in keys[:-1]:
+                node = node[kk]
+            node[keys[-1]] = v
+        (d / name).write_text(yaml.safe_dump(s))
+
+    V, F, _ = box_on_plane()
+    glb = d / "scene.glb"
+    trimesh.Trimesh(V, F, process=False).export(str(glb))
+    data = glb.read_bytes()
+    (d / "cut.glb").write_bytes(data[: len(data) // 2])
+    (d / "nofaces.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    write_image(str(d / "good.png"), np.full((60, 80, 3), 0.5, np.float32))
+    for ext in ("png", "jpg"):
+        write_image(str(d / f"photo.{ext}"), np.random.default_rng(0).random((60, 80, 3)))
+        raw = (d / f"photo.{ext}").read_bytes()
+        (d / f"cut.{ext}").write_bytes(raw[: len(raw) // 2])
+    variant("no_mesh.yaml", mesh="missing.obj")
+    variant("no_image.yaml", image="missing.exr")
+    variant("cut_png.yaml", image="cut.png")
+    variant("cut_jpg.yaml", image="cut.jpg")
+    variant("cut_glb.yaml", mesh="cut.glb")
+    variant("nofaces.yaml", mesh="nofaces.obj")
+    variant("w2c3x3.yaml", **{"camera.world_to_camera": [r[:3] for r in scene["camera"]["world_to_camera"][:3]]})
+    variant("amb2.yaml", **{"lighting.ambient": [0.5, 0.6]})
+    variant("typo_key.yaml", **{"camera.widht": 80})
+    variant("calib.yaml", calibration={"parts": ["lid"]})
+    variant("size.yaml", image="good.png", **{"camera.width": 81})
+    (d / "k_nan.yaml").write_text((d / "scene.yaml").read_text().replace(scene["camera"]["K"][0][0].__repr__(), ".nan", 1))
+    assert ".nan" in (d / "k_nan.yaml").read_text()
+    (d / "neg.yaml").write_text(yaml.safe_dump({"ambient": [0.1, 0.1, 0.1], "lights": [
+        {"type": "point", "position": [0, 0, 1], "intensity": [1.0, -2.0, 1.0]}]}))
+    (d / "tag.yaml").write_text("ambient: !!python/object/apply:os.system ['echo pwned']\n")
+    return d
+
+
+R = ["relight", "{b}/scene.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"]
+BAD_MORE = [
+    ("mesh-missing", ["relight", "{b}/no_mesh.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "missing.obj"),
+    ("image-missing", ["relight", "{b}/no_image.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "missing.exr"),
+    ("png-truncated", ["relight", "{b}/cut_png.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "cut.png"),
+    ("jpg-truncated", ["relight", "{b}/cut_jpg.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "cut.jpg"),
+    ("glb-truncated", ["relight", "{b}/cut_glb.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "cut.glb"),
+    ("mesh-no-faces", ["relight", "{b}/nofaces.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "no faces"),
+    ("image-size", ["relight", "{b}/size.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "good.png is 80x60"),
+    ("typo-key", ["relight", "{b}/typo_key.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "did you mean 'width'"),
+    ("w2c-3x3", ["relight", "{b}/w2c3x3.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "camera.world_to_camera"),
+    ("colour-2", ["relight", "{b}/amb2.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "lighting.ambient"),
+    ("K-nan", ["relight", "{b}/k_nan.yaml", "{b}/target.yaml", "-o", "{t}/out.exr"], "camera.K"),
+    ("negative-intensity", ["relight", "{b}/scene.yaml", "{b}/neg.yaml", "-o", "{t}/out.exr"], "non-negative"),
+    ("yaml-tag", ["relight", "{b}/scene.yaml", "{b}/tag.yaml", "-o", "{t}/out.exr"], "tag.yaml"),
+    ("out-is-folder", ["relight", "{b}/scene.yaml", "{b}/target.yaml", "-o", "{t}/outdir.exr"], "is a folder"),
+    ("ratio-is-folder", R + ["--ratio", "{t}/outdir.exr"], "--ratio"),
+    ("fit-no-calibration", ["fit", "{b}/scene.yaml", "-o", "{t}/out.yaml"], "calibration"),
+    ("fit-part-missing", ["fit", "{b}/calib.yaml", "-o", "{t}/out.yaml"], "no part 'lid'"),
+    ("fit-scene-missing", ["fit", "{b}/nothere.yaml", "-o", "{t}/out.yaml"], "nothere.yaml"),
+    ("fit-bad-output", ["fit", "{b}/scene.yaml", "-o", "{t}/out.txt"], "-o"),
+    ("fit-out-is-folder", ["fit", "{b}/scene.yaml", "-o", "{t}/outdir.yaml"], "is a folder"),
+]
+
+
+def _outputs(folder):
+    return sorted(f.name for f in folder.iterdir() if f.name.startswith(("out", ".out")) and not f.is_dir())
+
+
+@pytest.mark.parametrize("argv,needle", [c[1:] for c in BAD_MORE], ids=[c[0] for c in BAD_MORE])
+def test_more_bad_input_one_sentence_exit_2_no_output(bad_bundle, tmp_path, capfd, argv, needle):
+    # in-process (the subprocess test above shows the same holds for a fresh interpreter); capfd
+    # also sees what C libraries print on file descriptor 2
+    (tmp_path / "outdir.exr").mkdir()
+    (tmp_path / "outdir.yaml").mkdir()
+    argv = [a.format(b=bad_bundle, t=tmp_path) for a in argv]
+    capfd.readouterr()
+    rc = main(argv)
+    _, err = capfd.readouterr()
+    assert rc == 2, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("relightjax: error: ") and lines[0].endswith(".")
+    assert "Traceback" not in err and needle in lines[0], lines[0]
+    assert _outputs(tmp_path) == []
+    assert not os.path.exists(tmp_path / "pwned")
+
+
+def test_failed_second_output_leaves_neither(bundle, tmp_path, monkeypatch, capfd):
+    # the relit image is written, then the ratio map fails: neither file (nor a temporary) remains
+    import relightjax.io as rio
+    from relightjax.errors import SceneError
+
+    real = rio.write_image
+
+    def flaky(path, img, bit_depth=None):
+        if "ratio" in os.path.basename(str(path)):
+            raise SceneError("disk full (simulated)", path=path)
+        return real(path, img, bit_depth)
+
+    monkeypatch.setattr(rio, "write_image", flaky)
+    rc = main(["relight", str(bundle / "scene.yaml"), str(bundle / "target.yaml"), "-o", str(tmp_path / "out.exr"),
+               "--ratio", str(tmp_path / "out_ratio.exr"), "--sun-samples", "1"])
+    err = capfd.readouterr().err
+    assert rc == 2 and "disk full" in err and "out_ratio.exr" in err, err
+    assert os.listdir(tmp_path) == []

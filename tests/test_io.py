@@ -294,3 +294,73 @@ def test_atomic_path_cleans_up_on_error(tmp_path):
         with open(tmp, "w") as fh:
             fh.write("whole")
     assert (tmp_path / "x.txt").read_text() == "whole" and _files(tmp_path) == ["x.txt"]
+
+
+# ----------------------------------------------------------------------------- issue 6 additions
+def _jpeg_with_orientation(path, raw, orientation):
+    out = oiio.ImageOutput.create(str(path))
+    h, w, c = raw.shape
+    spec = oiio.ImageSpec(w, h, c, oiio.UINT8)
+    spec.attribute("Orientation", orientation)
+    spec.attribute("Compression", "jpeg:100")
+    assert out.open(str(path), spec) and out.write_image(np.ascontiguousarray(raw)) and out.close()
+
+
+@pytest.mark.parametrize("orientation, shape", [(1, (16, 24)), (3, (16, 24)), (6, (24, 16)), (8, (24, 16))])
+def test_jpeg_exif_orientation_applied_like_opencv(tmp_path, orientation, shape):
+    # the loader applies the EXIF orientation (row 0 = top of the displayed image), as OpenCV's
+    # imread does by default: the two agree up to the JPEG decoders' rounding
+    raw = np.zeros((16, 24, 3), np.uint8)
+    raw[:8, :8] = 255  # a white block at the top-left of the stored pixels
+    p = tmp_path / f"o{orientation}.jpg"
+    _jpeg_with_orientation(p, raw, orientation)
+    img = read_image(p, colorspace="linear")
+    assert img.shape == shape + (3,)
+    ref = cv2.imread(str(p), cv2.IMREAD_COLOR)[..., ::-1] / 255.0
+    assert ref.shape == img.shape
+    np.testing.assert_allclose(img, ref, atol=3 / 255)
+    assert read_mask(p).shape == shape
+
+
+def test_truncated_jpeg_is_an_error(tmp_path):
+    # libjpeg pads a truncated JPEG with grey and reports success through ImageBuf: it must not
+    # become a silently grey photo
+    p = tmp_path / "cut.jpg"
+    write_image(p, np.random.default_rng(0).random((48, 64, 3)))
+    data = p.read_bytes()
+    for frac in (0.3, 0.7, 0.98):
+        p.write_bytes(data[: int(len(data) * frac)])
+        with pytest.raises(SceneError, match=r"cut\.jpg.*(truncated|Premature end)"):
+            read_image(p)
+    p.write_bytes(data)
+    assert read_image(p).shape == (48, 64, 3)
+
+
+@pytest.mark.parametrize("ext", ["png", "jpg", "exr", "tif"])
+def test_damaged_image_prints_nothing_besides_the_error(tmp_path, capfd, ext):
+    # libpng writes its own "libpng error: ..." lines on file descriptor 2; the CLI's promise is
+    # one sentence, so the reader swallows them (their text is in the SceneError)
+    p = tmp_path / f"d.{ext}"
+    write_image(p, np.random.default_rng(0).random((40, 40, 3)))
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) // 2])
+    capfd.readouterr()
+    with pytest.raises(SceneError, match=rf"d\.{ext}"):
+        read_image(p)
+    with pytest.raises(SceneError):
+        read_mask(p)
+    out, err = capfd.readouterr()
+    assert out == "" and err == "", err
+
+
+@pytest.mark.parametrize("orientation", [3, 6, 8])
+def test_oriented_8bit_image_is_still_decoded_from_srgb(tmp_path, orientation):
+    # the reoriented buffer is float without a file format: the sRGB-or-linear decision must be
+    # made from the file, or a portrait phone JPEG would be taken as linear data
+    raw = (np.arange(4 * 6 * 3).reshape(4, 6, 3) * 3 + 40).astype(np.uint8)
+    _write_raw(tmp_path / "plain.tif", raw, oiio.UINT8)
+    _write_raw(tmp_path / "turned.tif", raw, oiio.UINT8, orientation=orientation)
+    plain, turned = read_image(tmp_path / "plain.tif"), read_image(tmp_path / "turned.tif")
+    np.testing.assert_allclose(plain, colour.cctf_decoding(raw / 255.0, function="sRGB"), atol=1e-6)
+    k = {3: 2, 6: -1, 8: 1}[orientation]  # quarter turns (counter-clockwise) that display it
+    np.testing.assert_array_equal(turned, np.rot90(plain, k))

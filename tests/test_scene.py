@@ -419,3 +419,135 @@ def test_fuzz_is_fast_enough(fuzz_bundle):
     for _ in range(5):
         load_scene(p)
     assert (time.perf_counter() - t0) / 5 < 0.05
+
+
+# ----------------------------------------------------------------------------- issue 6 additions
+MORE_CASES = [
+    ("w2c-3x3", _set(W2C, [list(r) for r in R0]), "camera.world_to_camera", "4x4"),
+    ("w2c-huge", _set(W2C + (0,), [1e200, -1e200, 0.0, 0.0]), "camera.world_to_camera", "orthonormal"),
+    ("K-inf", _set(("camera", "K", 1, 2), math.inf), "camera.K", "finite"),
+    ("int-neg", _set(LIGHT1 + ("intensity",), [1, -0.5, 1]), "lighting.lights[1].intensity", "non-negative"),
+    ("ambient-2", _set(("lighting", "ambient"), [0.1, 0.2]), "lighting.ambient", "list of 3"),
+    ("irr-4", _set(LIGHT0 + ("irradiance",), [1, 1, 1, 1]), "lighting.lights[0].irradiance", "list of 3"),
+    ("pos-inf", _set(LIGHT1 + ("position",), [0, 0, math.inf]), "lighting.lights[1].position", "finite"),
+    ("calib-part-missing", _set(("calibration", "parts"), ["lid"]), "calibration.parts[0]",
+     "has no part 'lid'"),
+]
+
+
+@pytest.mark.parametrize("mutate,key,text", [c[1:] for c in MORE_CASES], ids=[c[0] for c in MORE_CASES])
+def test_more_validation_errors(bundle, mutate, key, text):
+    test_validation_errors(bundle, mutate, key, text)
+
+
+def _tiff_with_orientation(path, rgb, orientation):
+    import OpenImageIO as oiio
+
+    h, w, _ = rgb.shape
+    out = oiio.ImageOutput.create(str(path))
+    spec = oiio.ImageSpec(w, h, 3, oiio.UINT8)
+    spec.attribute("Orientation", orientation)
+    assert out.open(str(path), spec) and out.write_image(np.ascontiguousarray(rgb)) and out.close()
+
+
+def test_exif_orientation_is_applied_before_the_size_check(bundle):
+    # stored W x H but tagged "rotate 90 degrees": displayed H x W, which is not the camera's size
+    p = bundle / "rotated.tif"
+    _tiff_with_orientation(p, PHOTO_CODES, 6)
+    d = valid_dict()
+    d["image"] = "rotated.tif"
+    with pytest.raises(SceneError) as ei:
+        load_scene(write_yaml(bundle, d))
+    msg = str(ei.value)
+    assert str(p) in msg and "key 'image'" in msg and "EXIF orientation tag 6" in msg, msg
+    assert f"is {H}x{W} (width x height)" in msg and f"stored {W}x{H}" in msg and msg.count("\n") == 0
+    # stored H x W and tagged the same way: displayed W x H, the camera's size; rows as displayed
+    _tiff_with_orientation(p, np.ascontiguousarray(np.rot90(PHOTO_CODES, 1)), 6)
+    s = load_scene(write_yaml(bundle, d))
+    np.testing.assert_allclose(s.photo, srgb_to_linear(PHOTO_CODES / 255.0), atol=1e-6)
+
+
+# --- fuzzing the files a scene names (meshes and images), not only its YAML
+def _mesh_variants(folder):
+    import trimesh
+
+    V = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+    ground = trimesh.Trimesh(V, [[0, 1, 2], [0, 2, 3]], process=False)
+    card = trimesh.Trimesh([[0, 0, 0.1], [0.2, 0, 0.1], [0, 0.2, 0.1]], [[0, 1, 2]], process=False)
+    sc = trimesh.Scene()
+    sc.add_geometry(ground, geom_name="ground")
+    sc.add_geometry(card, geom_name="card")
+    sc.export(str(folder / "scene.glb"))
+    both = trimesh.util.concatenate([ground, card])
+    for ext in ("ply", "stl", "off"):
+        both.export(str(folder / f"scene.{ext}"))
+    both.export(str(folder / "ascii.ply"), encoding="ascii")
+    return ["scene.obj", "scene.glb", "scene.ply", "scene.stl", "scene.off", "ascii.ply"]
+
+
+def _image_variants(folder):
+    photo = srgb_to_linear(PHOTO_CODES / 255.0)
+    names = ["photo.png"]
+    for name, bd in (("photo.exr", None), ("half.exr", 16), ("photo.jpg", None), ("photo.tif", None),
+                     ("p16.png", 16)):
+        write_image(folder / name, photo, bit_depth=bd)
+        names.append(name)
+    return names
+
+
+@pytest.fixture(scope="module")
+def file_fuzz_bundle(tmp_path_factory):
+    folder = make_bundle(tmp_path_factory.mktemp("filefuzz"))
+    return folder, _mesh_variants(folder), _image_variants(folder)
+
+
+_byte_edits = st.lists(st.tuples(st.sampled_from(["flip", "cut", "insert", "copy"]), st.integers(0, 10**6),
+                                 st.integers(0, 255), st.integers(1, 16)), min_size=1, max_size=4)
+
+
+def _mutate(data: bytes, edits) -> bytes:
+    b = bytearray(data)
+    for op, pos, byte, n in edits:
+        if not b:
+            break
+        i = pos % len(b)
+        if op == "flip":
+            b[i] = byte
+        elif op == "cut":
+            del b[i:]
+        elif op == "insert":
+            b[i:i] = bytes([byte]) * n
+        else:
+            j = (pos // 7 + byte) % len(b)
+            b[i:i + n] = b[j:j + n]
+    return bytes(b)
+
+
+def _load_mutated(folder, key, name, edits):
+    src = folder / name
+    dst = folder / ("mut_" + name)
+    dst.write_bytes(_mutate(src.read_bytes(), edits))
+    d = valid_dict()
+    d[key] = dst.name
+    p = write_yaml(folder, d, name="fuzz_files.yaml")
+    try:
+        load_scene(p)
+    except SceneError as exc:
+        msg = str(exc)
+        assert str(p) in msg and "\n" not in msg, msg
+        if exc.key == key:  # an error about the file names the file itself too
+            assert str(dst) in msg, msg
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_mutated_mesh_files_raise_only_scene_error(file_fuzz_bundle, data):
+    folder, meshes, _ = file_fuzz_bundle
+    _load_mutated(folder, "mesh", data.draw(st.sampled_from(meshes), label="mesh"), data.draw(_byte_edits, label="edits"))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_mutated_image_files_raise_only_scene_error(file_fuzz_bundle, data):
+    folder, _, images = file_fuzz_bundle
+    _load_mutated(folder, "image", data.draw(st.sampled_from(images), label="image"), data.draw(_byte_edits, label="edits"))
