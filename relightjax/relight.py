@@ -134,9 +134,17 @@ class Relighter(eqx.Module):
         """``I_r`` at every pixel, ``(3, N)``, reusing the cached terms of unchanged lights."""
         s = self.surf
 
+        N = s.size
+        zero = lambda: jnp.zeros((N,), jnp.float32)
+
+        # every new light's term comes out of a lax.cond: XLA:CPU never fuses a cond's result
+        # into its consumer, while a plain term was fused into the (H, W, 3) output and its whole
+        # shadow loop recomputed per colour channel (a new point light's frame took 6x its
+        # shadow test; optimization_barrier is dropped before fusion on the CPU). The predicate
+        # is real: a light with non-finite parameters contributes nothing.
         def sun(d, a):
             if self.sun_direction_o.shape[0] == 0:
-                return sun_term(s, d, self.geom)
+                return jax.lax.cond(jnp.all(jnp.isfinite(d)), lambda: sun_term(s, d, self.geom), zero)
             same = jnp.all(self.sun_direction_o == d, -1) & (self.sun_diameter_o == a)
             k = jnp.argmax(same)
             return jax.lax.cond(jnp.any(same), lambda: self.sun_terms_o[k], lambda: sun_term(s, d, self.geom))
@@ -144,12 +152,11 @@ class Relighter(eqx.Module):
         def point(p):
             pi = to_internal_points(self.geom, p)
             if self.point_position_o.shape[0] == 0:
-                return point_term(s, pi, self.geom)
+                return jax.lax.cond(jnp.all(jnp.isfinite(pi)), lambda: point_term(s, pi, self.geom), zero)
             same = jnp.all(self.point_position_o == p, -1)
             k = jnp.argmax(same)
             return jax.lax.cond(jnp.any(same), lambda: self.point_terms_o[k], lambda: point_term(s, pi, self.geom))
 
-        N = s.size
         # a static loop over the (few) lights: outside vmap each lax.cond really skips the
         # shadow test of a light that matches a baked one
         st = [sun(lighting.sun_direction[i], lighting.sun_angular_diameter_deg[i]) for i in range(lighting.num_suns)]
