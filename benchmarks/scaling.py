@@ -3,8 +3,9 @@
 - pixels: the bundled demo scene (19 triangles, the unrolled shadow test) and the synthetic
   ground + 3 icospheres (962 triangles, the scan over 32-triangle blocks) at 0.1 .. 2 MP
   (``relightjax.bench.scaled_scene``);
-- triangles: ground + icospheres (``relightjax.bench.synthetic_scene``) from 82 to ~400k
-  triangles at 0.3 MP (640x480).
+- triangles: ground + icospheres (``relightjax.bench.synthetic_scene``) from 82 to 983k
+  triangles at 0.3 MP (640x480); from ``relightjax.accel.MIN_TRIANGLES`` (256) on through the
+  shadow index.
 
 Each point: ``relightjax.bench.bench_scene`` (bake with 1 sun sample: the frames do not depend
 on it), the median of ``frames`` sun-moved frames after a compile call, ``frames`` chosen so a
@@ -25,6 +26,7 @@ import time
 
 import numpy as np
 
+from relightjax.accel import MIN_TRIANGLES
 from relightjax.bake import BakeOptions
 from relightjax.bench import bench_scene, machine_info, scaled_scene, synthetic_scene, write_json
 from relightjax.demo import demo_scene_path
@@ -34,7 +36,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 DOCS = os.path.join(os.path.dirname(HERE), "docs")
 
 PIXEL_MP = (0.1, 0.3, 1.0, 2.0)
-TRIANGLE_CONFIGS = ((1, 1), (1, 2), (3, 2), (3, 3), (2, 4), (6, 4), (5, 5), (5, 6))  # (spheres, subdivision)
+TRIANGLE_CONFIGS = ((1, 1), (1, 2), (3, 2), (3, 3), (2, 4), (6, 4), (5, 5), (5, 6), (3, 7))  # (spheres, subdivision)
 
 
 def log(s):
@@ -42,8 +44,9 @@ def log(s):
 
 
 class Estimator:
-    """Predicts a frame's time from the cost per triangle x pixel of the largest scan-path
-    configuration measured so far (the per-frame test is linear in triangles, no culling)."""
+    """Predicts a frame's time, linearly in triangles x pixels, from the largest configuration
+    measured so far (an upper bound: with the shadow index, above ``MIN_TRIANGLES``, time grows
+    slower than the triangle count)."""
 
     def __init__(self):
         self.ns_per_tri_px = None
@@ -149,7 +152,8 @@ def figure(out: dict, path: str) -> None:
                   label="skipped (estimate > 60 s)")
     ax.set_xlabel("triangles")
     ax.set_ylabel("sun-moved frame (ms, median)")
-    ax.set_title("per-frame time vs triangles (no acceleration yet)")
+    ax.axvline(MIN_TRIANGLES, color="k", lw=0.6, ls=":")
+    ax.set_title(f"per-frame time vs triangles (shadow index from {MIN_TRIANGLES} triangles)")
     ax.legend(fontsize=8)
     m = out["machine"]
     fig.suptitle(f"relightjax per-frame relighting, {m['device']}, jax {m['jax_version']}, load {m['load_avg']}",
