@@ -19,7 +19,8 @@ Policy (documented in ``docs/method.md`` and tested):
   its clipped photo implies (``max(L_o / I_o, part median)``);
 - background pixels (no geometry) keep the photo;
 - the *ratio map* returned on request is the regularised ``(I_r + d) / (I_o + d)`` with
-  ``d = 1e-3 * median(I_o)``: finite everywhere, 1 where neither lighting reaches, never clamped.
+  ``d = 1e-3 * median(I_o)`` (``1e-3`` when the original irradiance is zero everywhere):
+  finite everywhere, 1 where neither lighting reaches, never clamped.
 """
 
 from __future__ import annotations
@@ -97,7 +98,10 @@ class Relighter(eqx.Module):
         valid = np.asarray(surf.valid)
         part = np.asarray(part)
         med = np.median(Io[valid], axis=0) if valid.any() else np.ones(3, np.float32)
-        med = np.where(med > 0, med, max(float(np.max(Io)) if Io.size else 0.0, 1e-30)).astype(np.float32)
+        # a channel that is black everywhere falls back to the largest I_o, and an all-black
+        # original to 1: d = 1e-3 * 1e-30 let the ratio map overflow to Inf for I_r > 3.4e5
+        top = float(np.max(Io)) if Io.size else 0.0
+        med = np.where(med > 0, med, top if top > 0 else 1.0).astype(np.float32)
         finite = np.all(np.isfinite(L), -1)
         if photo_invalid is not None:
             finite &= ~np.asarray(photo_invalid, bool).reshape(-1)

@@ -137,11 +137,7 @@ def test_black_original_lighting_gives_finite_output(world):
     assert np.all(out[valid] == 0) and np.array_equal(out[~valid], photo[~valid])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "relight.py bug (issue 6): with I_o = 0 on the whole image the regulariser is "
-    "delta = 1e-3 * 1e-30, so the ratio (I_r + delta) / (I_o + delta) = I_r * 1e33 overflows "
-    "float32 to Inf once I_r > 3.4e5 (irradiance in lux, say: the sun alone gives ~1e5), although "
-    "the ratio map is documented as finite everywhere"))
+# was a bug (I_o = 0 everywhere gave d = 1e-33 and an Inf ratio for I_r > 3.4e5): fixed in relight.py
 def test_ratio_stays_finite_when_the_original_is_black_and_the_new_light_is_strong(world):
     geom, gb, _ = world
     photo, b = render(world, Lighting.create(ambient=[0, 0, 0]))
