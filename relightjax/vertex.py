@@ -42,7 +42,8 @@ def _samples(geom: Geometry, cam_internal, tri, bary):
     p = bary[:, :1] * v0 + bary[:, 1:2] * v1 + bary[:, 2:3] * v2
     n = np.asarray(geom.normal)[tri]
     n = np.where(np.sum(n * (cam_internal - p), -1, keepdims=True) < 0, -n, n)
-    return Surface.from_points(p, n, tri)
+    # the shadow index for large meshes (runs of samples: vertices are no image)
+    return Surface.from_points(p, n, tri).with_index(geom)
 
 
 class VertexRelighter(eqx.Module):
