@@ -1,9 +1,9 @@
 """Memory stays bounded (issue 6): big images and big meshes through the whole pipeline.
 
 Each case runs ``benchmarks/stress_memory.py`` in a fresh process (so the peak resident set
-size is the case's own) and checks the relit frames are finite. In CI: the per-megapixel memory
-slope from 1 and 4 MP runs of the bundled scene, extrapolated to 24 MP, must fit well inside the
-24 GiB machine, and a 41k-triangle mesh runs through the shadow index. Under ``-m slow`` the
+size is the case's own) and checks the relit frames are finite. In CI: the memory
+peak of an 8 MP run of the bundled scene must stay under 0.5 GiB per megapixel (12 GiB at
+24 MP), and a 41k-triangle mesh runs through the shadow index. With ``--run-slow`` the
 real thing: a 24 MP relight and a 983k-triangle mesh, each below 20 GiB.
 """
 
@@ -32,15 +32,15 @@ def check_frames(res, cases):
         assert 0.01 < res[f"{c}_mean"] < 10, res[f"{c}_mean"]
 
 
-def test_memory_per_megapixel_extrapolates_inside_the_budget():
-    small, big = run("--case", "24mp", "--mp", "1"), run("--case", "24mp", "--mp", "4")
-    for r in (small, big):
-        check_frames(r, ("sun_moved", "intensity_only"))
-    slope = (big["peak_rss_gib"] - small["peak_rss_gib"]) / (big["megapixels"] - small["megapixels"])
-    at24 = small["peak_rss_gib"] + slope * (24 - small["megapixels"])
-    # measured here: ~0.2 GiB per MP (the photo, G-buffer, bake and Relighter arrays, float32)
-    assert 0 < slope < 0.5, slope
-    assert at24 < BUDGET_GIB / 2, at24
+def test_8_megapixels_stay_under_half_a_gib_per_megapixel():
+    # ru_maxrss is a peak: at small sizes it is set by compilation, not by the image (a 1 MP and a
+    # 4 MP run peaked at the same RSS in CI), so one run big enough for the arrays to dominate.
+    # Measured here: 24 MP peaked at 5.4 GiB (0.22 GiB per MP); 0.5 GiB per MP keeps 24 MP at
+    # 12 GiB, inside the 24 GiB machine with room to spare.
+    r = run("--case", "24mp", "--mp", "8")
+    assert r["megapixels"] > 7.8
+    check_frames(r, ("sun_moved", "intensity_only"))
+    assert r["peak_rss_gib"] < 0.5 * r["megapixels"], r["peak_rss_gib"]
 
 
 def test_a_large_mesh_runs_through_the_shadow_index():
