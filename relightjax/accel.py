@@ -269,7 +269,7 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
     bbox = jnp.stack([bx0, -bx1, by0, -by1, -bh])  # (5, NB): a block passes if all <= the packet's
 
     def one(p):
-        qx_, qy_, h_, act_, own = qx[p], qy[p], h[p], act[p], index.pown[p]
+        qx_, qy_, act_, own = qx[p], qy[p], act[p], index.pown[p]
         px, py, pz = P3[0, p], P3[1, p], P3[2, p]
         lim = jnp.stack([x1s[p], -x0s[p], y1s[p], -y0s[p], -hms[p]])
         sidx = jnp.nonzero(msb_all[p], size=NSp, fill_value=0)[0]
