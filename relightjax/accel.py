@@ -190,6 +190,15 @@ def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull
 
 
 # ------------------------------------------------------------------------------------------ query
+def _materialise(ok, tree):
+    """``tree`` computed once, in a ``lax.cond`` on ``ok`` (zeros otherwise). XLA:CPU never fuses a
+    cond's result into its consumers, while these small reductions (boxes over blocks and
+    packets) were fused into the packet x superblock mask and recomputed per element of it:
+    measured 20 -> 7 ms for that step at 102k triangles and 1 MP (``optimization_barrier`` is
+    dropped before fusion on the CPU)."""
+    return jax.lax.cond(ok, lambda: tree, lambda: jax.tree_util.tree_map(jnp.zeros_like, tree))
+
+
 def _edge(ux, uy, vx, vy):
     # the brute-force test's edge function (relightjax.shadow): exactly antisymmetric in (u, v)
     return (ux * vy - uy * vx) - (vx * uy - vy * ux)
@@ -251,6 +260,9 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
     if not height_cull:
         bh = jnp.where(jnp.isfinite(bh), jnp.inf, bh)
         sh = jnp.where(jnp.isfinite(sh), jnp.inf, sh)
+    ok = jnp.all(jnp.isfinite(d))
+    bx0, bx1, by0, by1, bh, sx0, sx1, sy0, sy1, sh, coef, tid = _materialise(
+        ok, (bx0, bx1, by0, by1, bh, sx0, sx1, sy0, sy1, sh, coef, tid))
 
     def box(qx_, qy_, h_, act_):
         return (jnp.min(jnp.where(act_, qx_, inf), -1), jnp.max(jnp.where(act_, qx_, -inf), -1),
@@ -259,7 +271,7 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
 
     # per-packet boxes and superblock masks; packets are processed in order of their
     # superblock count so a batch does not wait on one silhouette packet with a huge box
-    x0s, x1s, y0s, y1s, hms = box(qx, qy, h, act)  # (NP,)
+    x0s, x1s, y0s, y1s, hms = _materialise(ok, box(qx, qy, h, act))  # (NP,)
     msb_all = ((sx0[None] <= x1s[:, None]) & (sx1[None] >= x0s[:, None]) & (sy0[None] <= y1s[:, None])
                & (sy1[None] >= y0s[:, None]) & (sh[None] > hms[:, None]))  # (NP, NS)
     nsb_all = jnp.sum(msb_all, 1)
