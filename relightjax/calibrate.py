@@ -5,13 +5,24 @@ known albedo ``rho`` with several orientations. Each of its pixels obeys the pap
 
     L = gain * rho / pi * (I_a + E * max(0, n.s) * V(s))
 
-in the sun direction ``s``, ambient ``I_a`` and sun irradiance ``E`` (RGB).
+in the sun direction ``s``, ambient ``I_a`` and sun irradiance ``E`` (RGB). A white card in a
+real scene also receives light bounced off the ground and off its own faces, which that model
+takes for sky (a vertical face sees only half the sky, but the ground and the card's base
+instead). :func:`card_pixels` therefore gathers, by default, each card pixel's view of the sky
+and the radiance the photo shows of everything else it sees (:func:`indirect_light`, rays
+against the mesh), and the fit uses
+
+    L = gain * rho / pi * (I_a * sky + bounce + E * (max(0, n.s) * V(s) + hidden(s)))
+
+with no new unknown: ``I_a`` is then the sky's irradiance on an unoccluded surface (the
+SCENE_FORMAT ``ambient``), ``bounce`` is observed, ``hidden`` the sun's share of the light from
+card points the camera does not see (the back of the fin).
 
 - :func:`crude_estimate` is the paper's manual procedure: the sun direction from the shadow of
   an object of known height (its base and shadow-tip pixels), or - when no points are given - the
   best direction on a grid of the hemisphere; ambient from card pixels in shade; sun from card
   pixels in sun against shade, with the cosine fall-off.
-- :func:`fit_lighting` is a robust optimistix Levenberg-Marquardt fit of the same model over the
+- :func:`fit_lighting` is a robust optimistix Levenberg-Marquardt fit of that model over the
   sun direction (a tangent-plane chart around the current estimate: no arccos, no pole), log
   ambient and log sun RGB (so both stay positive and the problem is scaled), and optionally a log
   gain. Hard visibility has zero gradient, so the fit uses a *soft* visibility
@@ -44,10 +55,44 @@ from .raster import GBuffer
 from .shadow import orthonormal_basis
 
 
+class Indirect(eqx.Module):
+    """Light reaching the card's pixels other than the direct sun, from :func:`indirect_light`.
+
+    The irradiance of card pixel ``p`` is ``I_a * sky_p + bounce_p + E * (max(0, n.s) V + hidden_p(s))``
+    (per channel, ``(3, M)`` arrays): ``sky`` the cosine-weighted fraction of the hemisphere that
+    sees the sky (the uniform sky of irradiance ``I_a`` on an unoccluded surface: the
+    SCENE_FORMAT ``ambient``), ``bounce`` the irradiance from the scene's radiance as the photo
+    shows it. Scene points the rays hit that the camera does not see are predicted: other parts
+    by the mean radiance the card's rays see of that part; the card's own hidden points (the back
+    of a fin, the base behind it) by the card model itself, whose terms - the ambient and bounce
+    parts folded into ``sky`` and ``bounce``, the sun part from the points ``hid_*`` (weight
+    ``hid_w``, pixel ``hid_pix``) - depend on the lighting.
+
+    ``mode``: ``'scene'`` (rays against the mesh), ``'ground'`` (view factors ``(1 +- n.u)/2``
+    of the sky and of a ground of the mean observed radiance around the card, no self-bounce) or
+    ``'sky'`` (the sky's occlusion by the mesh alone, no bounce: a photo of direct light only).
+    """
+
+    sky: Float[Array, "3 M"]
+    bounce: Float[Array, "3 M"]
+    hid_position: Float[Array, "3 Q"]
+    hid_normal: Float[Array, "3 Q"]
+    hid_tri: Array
+    hid_pix: Array
+    hid_w: Float[Array, "3 Q"]
+    mode: str = eqx.field(static=True, default="scene")
+    rays: int = eqx.field(static=True, default=0)
+
+    @property
+    def num_hidden(self) -> int:
+        return int(self.hid_pix.shape[0])
+
+
 class CardData(eqx.Module):
     """Card pixels: ``L (3, M)`` observed linear values, ``surf`` their surface samples,
     ``weight (M,)`` (0 for dropped pixels), ``albedo (3,)``, ``pixels (M, 2)`` int (row, col),
-    ``footprint`` the median size of a card pixel on the card, internal units (0 if unknown)."""
+    ``footprint`` the median size of a card pixel on the card, internal units (0 if unknown),
+    ``indirect`` the observed indirect light (:class:`Indirect`) or ``None`` (the paper's model)."""
 
     L: Float[Array, "3 M"]
     surf: Surface
@@ -55,6 +100,7 @@ class CardData(eqx.Module):
     albedo: Float[Array, "3"]
     pixels: Array
     footprint: float = eqx.field(static=True, default=0.0)
+    indirect: Indirect | None = None
 
     @property
     def size(self) -> int:
@@ -66,11 +112,20 @@ class NotIdentifiable(NumericalError):
 
 
 def card_pixels(photo, gb: GBuffer, part_ids=(), mask=None, albedo=None, clip_level=None,
-                photo_invalid=None, camera=None, geom: Geometry | None = None) -> CardData:
+                photo_invalid=None, camera=None, geom: Geometry | None = None, indirect: str = "scene",
+                up=(0.0, 0.0, 1.0), rays: int = 256, seed: int = 0, margin: int = 0,
+                face_margin: int = 0) -> CardData:
     """Select the card's pixels: mesh parts ``part_ids`` and/or a ``mask (H, W)``; drop pixels that
     see no geometry, are clipped (``>= clip_level``), non-finite or flagged invalid. With the
     ``camera`` and ``geom`` the pixel footprint on the card is recorded (it sets the final
-    soft-visibility width of the fit)."""
+    soft-visibility width of the fit) and the indirect light the card receives is gathered from
+    the photo (:func:`indirect_light`, ``indirect='scene'|'ground'|'sky'``, ``rays`` per pixel,
+    ``seed``; ``'none'``: the paper's model, no bounce light; ``up``: the world's up vector, used
+    by ``'ground'``). ``margin``: pixels within that many pixels of the card's outline are
+    dropped (their photo value mixes the card and its background); ``face_margin``: the same at
+    the creases between the card's faces. Both are off by default (docs/calibration.md): the
+    fin's shadow starts at its foot, and on a card a few hundred pixels wide the crease pixels
+    carry much of what the photo says about the sun."""
     valid = np.asarray(gb.valid)
     part = np.asarray(gb.part)
     sel = np.zeros_like(valid)
@@ -92,6 +147,25 @@ def card_pixels(photo, gb: GBuffer, part_ids=(), mask=None, albedo=None, clip_le
     nrm = np.asarray(gb.normal)[rows, cols]
     tri = np.asarray(gb.tri_id)[rows, cols]
     w = ok[rows, cols].astype(np.float32)
+    if margin > 0 or face_margin > 0:
+        nimg = np.asarray(gb.normal)
+        Hh, Ww = sel.shape
+        inner = sel.copy()
+        for dr in range(-max(margin, face_margin), max(margin, face_margin) + 1):
+            for dc in range(-max(margin, face_margin), max(margin, face_margin) + 1):
+                if dr == 0 and dc == 0:
+                    continue
+                sh_sel = np.zeros_like(sel)
+                sh_n = np.zeros_like(nimg)
+                r0, r1 = max(dr, 0), Hh + min(dr, 0)
+                c0, c1 = max(dc, 0), Ww + min(dc, 0)
+                sh_sel[r0 - dr:r1 - dr, c0 - dc:c1 - dc] = sel[r0:r1, c0:c1]
+                sh_n[r0 - dr:r1 - dr, c0 - dc:c1 - dc] = nimg[r0:r1, c0:c1]
+                if max(abs(dr), abs(dc)) <= margin:
+                    inner &= sh_sel
+                if max(abs(dr), abs(dc)) <= face_margin:
+                    inner &= ~sh_sel | (np.sum(sh_n * nimg, -1) > 0.999)
+        w = w * inner[rows, cols]
     if w.sum() < 10:
         raise SceneError(f"only {int(w.sum())} usable calibration-card pixels (not clipped, finite); "
                          "at least 10 are needed", key="calibration")
@@ -103,8 +177,271 @@ def card_pixels(photo, gb: GBuffer, part_ids=(), mask=None, albedo=None, clip_le
         cosv = np.abs(np.sum(nrm * (geom.to_internal(camera.center) - pos), -1)) / np.maximum(
             np.linalg.norm(geom.to_internal(camera.center) - pos, axis=-1), 1e-12)
         footprint = float(np.median(depth / camera.K[0, 0] / np.maximum(cosv, 0.2)) / geom.scale)
-    return CardData(L=jnp.asarray(Lc.T), surf=Surface.from_points(pos, nrm, tri), weight=jnp.asarray(w),
+    data = CardData(L=jnp.asarray(Lc.T), surf=Surface.from_points(pos, nrm, tri), weight=jnp.asarray(w),
                     albedo=jnp.asarray(rho), pixels=jnp.asarray(np.stack([rows, cols], 1)), footprint=footprint)
+    if indirect not in ("none", "ground", "scene", "sky"):
+        raise ValueError(f"indirect must be 'none', 'scene', 'ground' or 'sky', got {indirect!r}")
+    if indirect != "none" and camera is not None and geom is not None:
+        good = np.all(np.isfinite(L), -1) & valid
+        if photo_invalid is not None:
+            good &= ~np.asarray(photo_invalid, bool)
+        if clip_level is not None:
+            good &= ~np.any(L >= clip_level, -1)
+        ind = indirect_light(data, L, gb, geom, camera, card_mask=sel, photo_ok=good, mode=indirect, up=up,
+                             rays=rays, seed=seed)
+        data = dataclasses.replace(data, indirect=ind)
+    return data
+
+
+# ---------------------------------------------------------------------------------------------
+# indirect light gathered from the photo
+
+
+def closest_hit(origins: Float[Array, "N 3"], directions: Float[Array, "N 3"], geom: Geometry):
+    """Nearest triangle along each ray ``origin + t direction``, ``t > 0`` (internal frame):
+    ``(t (N,), tri (N,))``, ``tri = -1`` and ``t = inf`` for a miss. Moller-Trumbore, a scan over
+    the triangles: linear in rays times triangles, meant for the card's gather (about a million
+    rays against a scene of up to some thousands of triangles; :func:`indirect_light` spends fewer
+    rays on larger meshes), not for images."""
+    O, D = origins, directions
+
+    def body(c, x):
+        tmin, idx = c
+        v0, v1, v2, i = x
+        e1, e2 = v1 - v0, v2 - v0
+        p = jnp.cross(D, e2)
+        det = p @ e1
+        ok = jnp.abs(det) > 1e-12
+        inv = 1.0 / jnp.where(ok, det, 1.0)
+        tv = O - v0
+        u = jnp.sum(tv * p, -1) * inv
+        q = jnp.cross(tv, e1)
+        v = jnp.sum(D * q, -1) * inv
+        t = (q @ e2) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < tmin)
+        return (jnp.where(hit, t, tmin), jnp.where(hit, i, idx)), None
+
+    n = O.shape[0]
+    init = (jnp.full((n,), jnp.inf, O.dtype), jnp.full((n,), -1, jnp.int32))
+    (t, idx), _ = jax.lax.scan(body, init, (geom.v0, geom.v1, geom.v2, jnp.arange(geom.num_triangles, dtype=jnp.int32)))
+    return t, idx
+
+
+_closest_hit = jax.jit(closest_hit)
+
+
+def _trace(O, D, geom, chunk=1 << 16):
+    t, tri = [], []
+    for i in range(0, len(O), chunk):
+        a, b = _closest_hit(jnp.asarray(O[i:i + chunk], jnp.float32), jnp.asarray(D[i:i + chunk], jnp.float32), geom)
+        t.append(np.asarray(a))
+        tri.append(np.asarray(b))
+    return np.concatenate(t), np.concatenate(tri)
+
+
+def cosine_directions(normals: np.ndarray, k: int, seed: int) -> np.ndarray:
+    """``k`` (a square) stratified cosine-weighted directions about each normal ``(N, 3)`` ->
+    ``(N, k, 3)``; the strata are jittered and rotated about the normal per point (seeded), so
+    neighbouring pixels' estimates are independent."""
+    g = max(round(math.sqrt(k)), 1)
+    rng = np.random.default_rng(seed)
+    N = np.asarray(normals, np.float64)
+    a = (np.arange(g)[:, None] + rng.random((len(N), g, g))) / g
+    b = (np.arange(g)[None, :] + rng.random((len(N), g, g))) / g
+    a, b = a.reshape(len(N), -1), b.reshape(len(N), -1)
+    r, phi = np.sqrt(a), 2 * math.pi * b
+    ref = np.where(np.abs(N[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    t1 = np.cross(N, ref)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(N, t1)
+    x, y, z = r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1 - a))
+    return x[..., None] * t1[:, None] + y[..., None] * t2[:, None] + z[..., None] * N[:, None]
+
+
+def _gather(P, N, k, seed, geom, look):
+    """Trace ``k`` cosine rays from each point; ``look(H, tri, D)`` gives (radiance, seen) per hit."""
+    D = cosine_directions(N, k, seed)
+    kk = D.shape[1]
+    O = np.repeat(P[:, None], kk, 1)
+    t, tri = _trace(O.reshape(-1, 3), D.reshape(-1, 3), geom)
+    t, tri = t.reshape(len(P), kk), tri.reshape(len(P), kk)
+    hit = tri >= 0
+    H = O + np.where(hit, t, 0.0)[..., None] * D
+    L, seen = look(H.reshape(-1, 3), tri.reshape(-1), D.reshape(-1, 3))
+    return hit, tri, H, L.reshape(len(P), kk, 3), seen.reshape(len(P), kk) & hit, D
+
+
+def indirect_light(data: CardData, photo, gb: GBuffer, geom: Geometry, camera, card_mask=None, photo_ok=None,
+                   mode: str = "scene", up=(0.0, 0.0, 1.0), rays: int = 256, seed: int = 0,
+                   max_rays: int = 1 << 20, max_tests: int = 1 << 31) -> Indirect:
+    """Gather the sky view and the bounce light of each card pixel from the photo (:class:`Indirect`).
+
+    ``'scene'``: ``rays`` stratified cosine-weighted rays per pixel (fewer, down to 16, when the
+    card has many pixels or the mesh many triangles: at most ``max_rays`` rays and ``max_tests``
+    ray-triangle tests in all) against the mesh; a ray that escapes sees the sky;
+    one that hits a point the camera sees there (same triangle and side, in the frame, a usable
+    pixel) takes that pixel's radiance, so the card's own faces light each other with their
+    observed radiance; other hits are predicted (see :class:`Indirect`), the card's own hidden
+    points through a second, shorter gather of their own sky view and bounce.
+    ``'ground'``: the sky view factor ``(1 + n.u)/2`` and a ground of radiance ``L_g`` below the
+    horizon, ``pi L_g (1 - n.u)/2``; ``L_g`` is the mean photo radiance of the non-card pixels near
+    the ground around the card, weighted by their form factor to the card's centre.
+    """
+    photo = np.asarray(photo, np.float32)
+    Hh, Ww = gb.shape
+    valid = np.asarray(gb.valid)
+    card_mask = np.zeros((Hh, Ww), bool) if card_mask is None else np.asarray(card_mask, bool)
+    ok = valid & np.all(np.isfinite(photo), -1) if photo_ok is None else np.asarray(photo_ok, bool)
+    rho = np.asarray(data.albedo, np.float64)
+    P = np.asarray(data.surf.position, np.float64).T
+    Nn = np.asarray(data.surf.normal, np.float64).T
+    M = len(P)
+    upv = np.asarray(up, np.float64) / np.linalg.norm(up)
+    empty = {"hid_position": jnp.zeros((3, 0)), "hid_normal": jnp.zeros((3, 0)), "hid_tri": jnp.zeros((0,), jnp.int32),
+             "hid_pix": jnp.zeros((0,), jnp.int32), "hid_w": jnp.zeros((3, 0))}
+    if mode == "ground":
+        # the ground around the card: non-card pixels within 4 card radii of its centre and
+        # within 0.1 radii of the plane of its lowest point; weights: the form factor from the
+        # card's centre (h^2 / (pi r^4) dA), dA the pixel's area on the ground
+        w_card = np.asarray(data.weight) > 0
+        Pw = geom.to_world(P[w_card])
+        c = Pw.mean(0)
+        R = float(np.max(np.linalg.norm(Pw - c, axis=1)))
+        base = float(np.min(Pw @ upv))
+        h = max(float(c @ upv) - base, 0.05 * R)
+        X = np.asarray(gb.position, np.float64)
+        rel = X - c
+        ht = X @ upv - base
+        horiz = np.linalg.norm(rel - np.outer(rel.reshape(-1, 3) @ upv, upv).reshape(rel.shape), axis=-1)
+        sel = ok & ~card_mask & (np.abs(ht) < 0.1 * R) & (horiz < 4 * R)
+        if sel.sum() < 10:
+            raise SceneError("the 'ground' indirect light needs ground pixels around the card (none seen "
+                             "within 4 card radii); use indirect='scene' or 'none'", key="calibration")
+        depth = np.asarray(gb.depth, np.float64)
+        nrm = np.asarray(gb.normal, np.float64)
+        view = camera.center - X
+        cosv = np.abs(np.sum(nrm * view, -1)) / np.maximum(np.linalg.norm(view, axis=-1), 1e-12)
+        dA = (depth / camera.K[0, 0]) ** 2 / np.maximum(cosv, 0.1)
+        r2 = horiz ** 2 + h ** 2
+        wgt = np.where(sel, h * h / (np.pi * r2 * r2) * dA, 0.0)
+        Lg = np.sum(wgt[..., None] * photo, (0, 1)) / np.sum(wgt)
+        nu = Nn @ upv
+        sky = np.broadcast_to(((1 + nu) / 2)[None], (3, M))
+        bounce = np.pi * Lg[:, None] * ((1 - nu) / 2)[None]
+        return Indirect(sky=jnp.asarray(sky, jnp.float32), bounce=jnp.asarray(bounce, jnp.float32), mode="ground",
+                        rays=0, **empty)
+    if mode not in ("scene", "sky"):
+        raise ValueError(f"mode must be 'scene', 'sky' or 'ground', got {mode!r}")
+
+    tri_n = np.asarray(geom.normal, np.float64)
+    tri_part = np.asarray(geom.part)
+    gtri = np.asarray(gb.tri_id)
+    gdepth = np.asarray(gb.depth, np.float64)
+    camc = geom.to_internal(camera.center).astype(np.float64)
+    card_tris = np.zeros(geom.num_triangles, bool)
+    card_tris[np.unique(np.asarray(data.surf.tri)[np.asarray(data.surf.tri) >= 0])] = True
+    card_tris[np.unique(gtri[card_mask & valid])] = True
+
+    def look(H, tri, D):
+        """Photo radiance at hit points the camera sees (same triangle, same side, a usable pixel)."""
+        hit = tri >= 0
+        Hw = geom.to_world(H)
+        uv = np.asarray(camera.project(jnp.asarray(Hw)))
+        zc = (Hw @ camera.R.T + camera.t)[:, 2]
+        ui, vi = np.round(uv[:, 0]), np.round(uv[:, 1])
+        fin = np.isfinite(ui) & np.isfinite(vi)
+        ui = np.where(fin, ui, -1).astype(np.int64)
+        vi = np.where(fin, vi, -1).astype(np.int64)
+        inimg = (ui >= 0) & (ui < Ww) & (vi >= 0) & (vi < Hh) & (zc > 0)
+        uc, vc = np.clip(ui, 0, Ww - 1), np.clip(vi, 0, Hh - 1)
+        tn = tri_n[np.maximum(tri, 0)]
+        side = np.sign(np.sum(tn * -D, -1)) == np.sign(np.sum(tn * (camc - H), -1))
+        seen = hit & inimg & (gtri[vc, uc] == tri) & side & ok[vc, uc] & (np.abs(gdepth[vc, uc] - zc) < 0.01 * zc)
+        return np.where(seen[:, None], photo[vc, uc], 0.0), seen
+
+    T = max(geom.num_triangles, 1)
+    k = int(max(16, min(rays, max_rays // max(M, 1), max_tests // (max(M, 1) * T))))
+    hit, tri, H, L, seen, D = _gather(P, Nn, k, seed, geom, look)
+    kk = hit.shape[1]
+    part = np.where(hit, tri_part[np.maximum(tri, 0)], -1)
+    # the radiance of parts where the camera does not see the hit: the mean of what the card's
+    # rays see of that part (else of the part's usable pixels, else of everything seen)
+    all_seen = L[seen].mean(0) if seen.any() else np.zeros(3)
+    pmean = {}
+    gpart = np.asarray(gb.part)
+    for p in np.unique(tri_part):
+        m = (part == p) & seen
+        if m.any():
+            pmean[p] = L[m].mean(0)
+        elif np.any(ok & (gpart == p)):
+            pmean[p] = photo[ok & (gpart == p)].mean(0)
+        else:
+            pmean[p] = all_seen
+
+    def fill(L, hit, seen, tri, part, predict_card):
+        hidden = hit & ~seen
+        if predict_card:
+            hidden = hidden & ~card_tris[np.maximum(tri, 0)]
+        out = L.copy()
+        for p, v in pmean.items():
+            out[hidden & (part == p)] = v
+        return out
+
+    sky = 1.0 - hit.mean(1)
+    if mode == "sky":  # the sky's occlusion alone (a photo of direct light only: no bounce)
+        return Indirect(sky=jnp.asarray(np.broadcast_to(sky[None], (3, M)), jnp.float32),
+                        bounce=jnp.zeros((3, M), jnp.float32), mode="sky", rays=kk, **empty)
+    Lf = fill(L, hit, seen, tri, part, True)
+    bounce = np.pi * Lf.mean(1)  # (M, 3)
+    hid = hit & ~seen & card_tris[np.maximum(tri, 0)]
+    pix, ray = np.nonzero(hid)
+    Q = H[pix, ray]
+    tq = tri[pix, ray]
+    nq = tri_n[tq] * -np.sign(np.sum(tri_n[tq] * D[pix, ray], -1))[:, None]  # facing the ray's origin
+    sky_t = np.broadcast_to(sky[None], (3, M)).copy()
+    bounce_t = bounce.T.copy()
+    if len(Q):
+        qsurf = Surface.from_points(Q, nq, tq)
+        Qp = np.asarray(qsurf.position, np.float64).T
+        k2 = int(max(4, min(max(rays // 4, 16), max_rays // len(Q), max_tests // (len(Q) * T))))
+        h2, tri2, _, L2, seen2, _ = _gather(Qp, nq, k2, seed + 1, geom, look)
+        part2 = np.where(h2, tri_part[np.maximum(tri2, 0)], -1)
+        L2 = fill(L2, h2, seen2, tri2, part2, False)
+        qsky = 1.0 - h2.mean(1)
+        qb = np.pi * L2.mean(1)  # (Q, 3)
+        # a hidden card point's radiance rho/pi (I_a qsky + qb + E sun_q): its share pi/k of the
+        # pixel's irradiance is rho/k (...)
+        np.add.at(sky_t.T, pix, (rho[None] * qsky[:, None]) / kk)
+        np.add.at(bounce_t.T, pix, rho[None] * qb / kk)
+        hid_w = np.broadcast_to((rho / kk)[:, None], (3, len(Q)))
+        extra = {"hid_position": qsurf.position, "hid_normal": qsurf.normal, "hid_tri": jnp.asarray(tq, jnp.int32),
+                 "hid_pix": jnp.asarray(pix, jnp.int32), "hid_w": jnp.asarray(hid_w, jnp.float32)}
+    else:
+        extra = empty
+    return Indirect(sky=jnp.asarray(sky_t, jnp.float32), bounce=jnp.asarray(bounce_t, jnp.float32), mode="scene",
+                    rays=kk, **extra)
+
+
+def hidden_sun(ind: Indirect, s, geom: Geometry, linearise_at=None):
+    """The sun's share of the light from the card's hidden points, ``(3, M)`` per unit sun
+    irradiance: ``sum_q w_q max(0, n_q.s) V_q(s)`` per pixel. Exact at ``s`` (hard visibility:
+    its gradient is the cosine's), or with ``linearise_at=s0`` the visibility and the cosine's
+    clamp frozen at ``s0`` - linear in ``s``: a map ``G (3 rgb, 3 xyz, M)`` with
+    ``term[c, p] = s . G[c, :, p]`` (the form :func:`card_model` takes as ``hidden_map``)."""
+    M = ind.sky.shape[1]
+    if ind.num_hidden == 0:
+        return jnp.zeros((3, 3, M)) if linearise_at is not None else jnp.zeros((3, M))
+    surf = Surface(position=ind.hid_position, normal=ind.hid_normal, tri=ind.hid_tri,
+                   valid=jnp.ones(ind.hid_tri.shape, bool))
+    if linearise_at is None:
+        q = sun_term(surf, s, geom)
+        return jax.ops.segment_sum((ind.hid_w * q[None]).T, ind.hid_pix, num_segments=M).T
+    s0 = linearise_at
+    lit = jax.lax.stop_gradient(sun_term(surf, s0, geom) > 0)
+    g = jnp.where(lit[None], ind.hid_normal, 0.0)  # (3 xyz, Q)
+    # (rgb, xyz, M): G[c, :, p] = sum_q w_cq g_q
+    G = jax.vmap(lambda wc: jax.ops.segment_sum((wc[None] * g).T, ind.hid_pix, num_segments=M).T)(ind.hid_w)
+    return G
 
 
 def soft_occlusion(points: Float[Array, "3 M"], direction: Float[Array, "3"], geom: Geometry, width,
@@ -145,28 +482,49 @@ def soft_occlusion(points: Float[Array, "3 M"], direction: Float[Array, "3"], ge
 
 
 def card_model(s: Float[Array, "3"], ambient: Float[Array, "3"], sun: Float[Array, "3"], gain, data: CardData,
-               geom: Geometry, width=None) -> Float[Array, "3 M"]:
-    """Predicted card values ``gain * rho/pi * (I_a + E max(0, n.s) V)``, ``(3, M)``.
-    ``width=None`` uses hard visibility."""
+               geom: Geometry, width=None, hidden_map=None) -> Float[Array, "3 M"]:
+    """Predicted card values ``gain * rho/pi * (I_a + E max(0, n.s) V)``, ``(3, M)``; with the
+    data's :class:`Indirect` light ``gain * rho/pi * (I_a sky + bounce + E (max(0, n.s) V + hidden(s)))``.
+    ``width=None`` uses hard visibility; ``hidden_map`` the hidden points' sun term linearised
+    (:func:`hidden_sun` with ``linearise_at``), else it is evaluated exactly at ``s``."""
     n = data.surf.normal
     cos = jnp.maximum(s @ n, 0.0)
     if width is None:
         term = sun_term(data.surf, s, geom)
     else:
         term = cos * (1.0 - soft_occlusion(data.surf.position, s, geom, width, data.surf.tri))
-    irr = ambient[:, None] + sun[:, None] * term[None, :]
+    ind = data.indirect
+    if ind is None:
+        irr = ambient[:, None] + sun[:, None] * term[None, :]
+    else:
+        h = hidden_sun(ind, s, geom) if hidden_map is None else jnp.einsum("x,cxp->cp", s, hidden_map)
+        irr = ambient[:, None] * ind.sky + ind.bounce + sun[:, None] * (term[None, :] + h)
     return gain * data.albedo[:, None] / jnp.pi * irr
 
 
 def _linear_light_fit(term, data: CardData):
-    """Closed-form per-channel least squares of ``pi L / rho = I_a + E term`` (weights)."""
+    """Closed-form per-channel least squares of ``pi L / rho = I_a + E term`` (weights); with the
+    data's indirect light ``pi L / rho - bounce = I_a sky + E term`` (the hidden points' sun share
+    left out: it is small, and this only ranks directions and starts the solve)."""
     w = np.asarray(data.weight)
     y = np.asarray(data.L) * np.pi / np.asarray(data.albedo)[:, None]
-    A = np.stack([np.ones_like(term), term], 1) * w[:, None]
-    sol, res, *_ = np.linalg.lstsq(A, (y * w[None]).T, rcond=None)
-    amb, sun = np.maximum(sol[0], 1e-6), np.maximum(sol[1], 1e-6)
-    r = (A @ np.stack([amb, sun])) - (y * w[None]).T
-    return amb, sun, float(np.sum(r * r))
+    ind = data.indirect
+    if ind is None:
+        A = np.stack([np.ones_like(term), term], 1) * w[:, None]
+        sol, res, *_ = np.linalg.lstsq(A, (y * w[None]).T, rcond=None)
+        amb, sun = np.maximum(sol[0], 1e-6), np.maximum(sol[1], 1e-6)
+        r = (A @ np.stack([amb, sun])) - (y * w[None]).T
+        return amb, sun, float(np.sum(r * r))
+    sky, bounce = np.asarray(ind.sky), np.asarray(ind.bounce)
+    amb, sun, cost = np.zeros(3), np.zeros(3), 0.0
+    for c in range(3):
+        A = np.stack([sky[c], term], 1) * w[:, None]
+        b = (y[c] - bounce[c]) * w
+        sol = np.linalg.lstsq(A, b, rcond=None)[0]
+        amb[c], sun[c] = max(sol[0], 1e-6), max(sol[1], 1e-6)
+        r = A @ np.array([amb[c], sun[c]]) - b
+        cost += float(np.sum(r * r))
+    return amb, sun, cost
 
 
 def hemisphere_grid(n: int, up) -> np.ndarray:
@@ -239,8 +597,10 @@ def crude_estimate(data: CardData, geom: Geometry, gb: GBuffer | None = None, sh
     base; otherwise the best of ~1500 hemisphere directions around ``up`` (a crude automatic
     stand-in for the paper's measurement). Then, with card pixels classified in sun/shade by the
     shadow rays of that direction: ``I_a = median(pi L / rho)`` in shade and
-    ``E = median((pi L / rho - I_a) / cos)`` in sun.
+    ``E = median((pi L / rho - I_a) / cos)`` in sun. The data's indirect light is not used (the
+    paper's procedure has none: its ambient absorbs the bounce light).
     """
+    data = dataclasses.replace(data, indirect=None)  # the paper's model: no bounce light
     if shadow_base is not None and shadow_tip is not None and object_height is not None:
         if gb is None:
             raise ValueError("the shadow construction needs the G-buffer")
@@ -288,7 +648,8 @@ class LightFit:
     uncertainty of the sun direction (largest axis); ``ambient_std``/``sun_std`` RGB 1-sigma;
     ``covariance (p, p)`` of the parameters ``(t1, t2, log I_a (3), log E (3))`` from
     ``sigma^2 (J^T W J)^-1``; residual statistics in the photo's units; ``result`` the solver's
-    result of the winning start; ``starts`` how many starts were tried.
+    result of the winning start; ``starts`` how many starts were tried; ``indirect`` the card
+    model's indirect light (``'none'``: the paper's model, else :attr:`Indirect.mode`).
     """
 
     lighting: Lighting
@@ -306,6 +667,7 @@ class LightFit:
     steps: int
     starts: int
     cost: float
+    indirect: str = "none"
 
 
 def _chart(s0):
@@ -314,25 +676,89 @@ def _chart(s0):
 
 
 def _residuals(y, args):
-    s0, width, w, data, geom, scale = args
+    s0, width, w, data, geom, scale, hmap = args
     s = _chart(s0)(y["t"])
-    pred = card_model(s, jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom, width)
+    pred = card_model(s, jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom, width, hmap)
     return (jnp.sqrt(w)[None, :] * (pred - data.L) / scale).reshape(-1)
 
 
 @eqx.filter_jit
-def _solve(y0, s0, width, w, data, geom, scale, rtol, max_steps):
+def _solve(y0, s0, width, w, data, geom, scale, hmap, rtol, max_steps):
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=rtol * 1e-2)
-    sol = optx.least_squares(_residuals, solver, y0, args=(s0, width, w, data, geom, scale),
-                             max_steps=max_steps, throw=False)
-    r = _residuals(sol.value, (s0, width, w, data, geom, scale))
+    args = (s0, width, w, data, geom, scale, hmap)
+    sol = optx.least_squares(_residuals, solver, y0, args=args, max_steps=max_steps, throw=False)
+    r = _residuals(sol.value, args)
     return sol.value, sol.result, sol.stats["num_steps"], r
+
+
+_CULL_DEG = 20.0
+
+
+def _angle(a, b) -> float:
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0))))
+
+
+def _occluders(data: CardData, geom: Geometry, s0, width: float, cone_deg: float = _CULL_DEG):
+    """The card data and the triangles that can shadow the card for a sun within ``cone_deg`` of
+    ``s0`` (a solve's reach; it is redone on every triangle if it goes further): a triangle is
+    dropped when no card point lies behind its plane as seen from the sun (and the sun is not
+    within the cone of that plane), or when its bounding circle in light space is farther from
+    the card's than the cone's sweep over their distance plus a soft-visibility margin. The soft
+    occlusion is a product over triangles, so a dropped triangle changes nothing as long as it
+    could not shadow the card. Returns ``(data, geom)`` with the pixels' own-triangle indices
+    remapped."""
+    s0 = np.asarray(s0, np.float64)
+    s0 = s0 / np.linalg.norm(s0)
+    P = np.asarray(data.surf.position, np.float64)  # (3, M)
+    V = np.stack([np.asarray(geom.v0), np.asarray(geom.v1), np.asarray(geom.v2)]).astype(np.float64)  # (3, T, 3)
+    n = np.asarray(geom.normal, np.float64)
+    plane = np.asarray(geom.plane, np.float64)
+    nd = n @ s0
+    side = (plane[:, None] - n @ P) * np.sign(nd)[:, None] > 0  # (T, M): the plane is between point and sun
+    near_plane = np.abs(nd) < math.sin(math.radians(cone_deg))
+    e1, e2 = (np.asarray(v, np.float64) for v in orthonormal_basis(jnp.asarray(s0, jnp.float32)))
+    pc = P.mean(1)
+    pr = float(np.max(np.linalg.norm(P - pc[:, None], axis=0)))
+    tc = V.mean(0)  # (T, 3)
+    tr = np.max(np.linalg.norm(V - tc[None], axis=-1), 0)
+    d = tc - pc
+    light = np.hypot(d @ e1, d @ e2)
+    reach = (np.linalg.norm(d, axis=1) + pr + tr) * math.tan(math.radians(cone_deg)) + 20.0 * width
+    keep = (side.any(1) | near_plane) & (light < pr + tr + reach) & (np.linalg.norm(n, axis=1) > 0)
+    if not keep.any():
+        keep[:] = False
+        keep[np.asarray(data.surf.tri)[np.asarray(data.surf.tri) >= 0][:1]] = True
+    idx = np.nonzero(keep)[0]
+    if len(idx) == geom.num_triangles:
+        return data, geom
+    remap = np.full(geom.num_triangles + 1, -1, np.int32)
+    remap[idx] = np.arange(len(idx), dtype=np.int32)
+    tri = np.asarray(data.surf.tri)
+    sub = dataclasses.replace(geom, v0=geom.v0[idx], v1=geom.v1[idx], v2=geom.v2[idx], normal=geom.normal[idx],
+                              plane=geom.plane[idx], part=geom.part[idx])
+    surf = dataclasses.replace(data.surf, tri=jnp.asarray(remap[tri], jnp.int32))
+    return dataclasses.replace(data, surf=surf), sub
+
+
+def _hidden_map(data: CardData, s0, geom: Geometry):
+    """The hidden card points' sun term linearised at ``s0`` (None without indirect light)."""
+    ind = data.indirect
+    if ind is None or ind.num_hidden == 0:
+        return None
+    return hidden_sun(ind, None, geom, linearise_at=jnp.asarray(s0, jnp.float32))
 
 
 def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, up=(0.0, 0.0, 1.0),
                  widths=(9.0, 3.0, 1.0), irls_rounds: int = 2, n_starts: int = 3,
-                 angular_diameter_deg: float = 0.53, rtol: float = 1e-6, max_steps: int = 200) -> LightFit:
+                 angular_diameter_deg: float = 0.53, rtol: float = 1e-6, max_steps: int = 200,
+                 indirect: str = "auto") -> LightFit:
     """Fit sun direction, ambient and sun RGB to the card's pixels (see the module docstring).
+
+    ``indirect``: ``'auto'`` models the indirect light the data carry (:func:`card_pixels`
+    gathers it from the photo: ``'scene'`` by default), ``'none'`` ignores it (the paper's model,
+    in which the bounce light is absorbed into the ambient), ``'scene'``/``'ground'`` require the
+    data to carry that kind.
 
     ``init``: a starting lighting (e.g. the crude estimate), tried first; ``widths``: the soft
     visibility schedule in units of the final width, whose logistic edge has the spread of the
@@ -342,6 +768,15 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     the best distinct hemisphere-grid directions. Raises :class:`NotIdentifiable` when no card
     pixel is in direct sun under the fit, :class:`NumericalError` when every start failed.
     """
+    if indirect == "none":
+        data = dataclasses.replace(data, indirect=None)
+    elif indirect in ("scene", "ground", "sky"):
+        have = None if data.indirect is None else data.indirect.mode
+        if have != indirect:
+            raise ValueError(f"fit_lighting(indirect={indirect!r}) needs card data gathered with "
+                             f"card_pixels(..., indirect={indirect!r}) (these carry {have!r})")
+    elif indirect != "auto":
+        raise ValueError(f"indirect must be 'auto', 'none', 'scene', 'ground' or 'sky', got {indirect!r}")
     M = data.size
     w_data = np.asarray(data.weight, np.float32)
     Lnp = np.asarray(data.L)
@@ -379,7 +814,13 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
         for width, rew in plan:
             if rew:
                 w = reweight(r, w)
-            y, result, n, r = _solve(y, s0, jnp.float32(width), w, data, geom, scale, rtol, max_steps)
+            hmap = _hidden_map(data, s0, geom)
+            d_sub, g_sub = _occluders(data, geom, s0, widths[0])
+            y1, result, n, r = _solve(y, s0, jnp.float32(width), w, d_sub, g_sub, scale, hmap, rtol, max_steps)
+            if _angle(_chart(s0)(y1["t"]), s0) > _CULL_DEG:  # moved beyond the culling cone: redo on all triangles
+                y1, result, n2, r = _solve(y, s0, jnp.float32(width), w, data, geom, scale, hmap, rtol, max_steps)
+                n = n + n2
+            y = y1
             steps += int(n)
             # recentre the chart on the new direction so t stays small (no drift, no pole)
             s0 = _chart(s0)(y["t"])
@@ -417,7 +858,8 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
         raise NotIdentifiable(f"only {n_lit} calibration-card pixels are in direct sun under the best fit: "
                               "the sun direction and strength are not identifiable from this photo")
     # uncertainty at the final width, with the final robust weights
-    args = (s0, jnp.float32(widths[-1]), w, data, geom, scale)
+    d_sub, g_sub = _occluders(data, geom, s0, widths[0])
+    args = (s0, jnp.float32(widths[-1]), w, d_sub, g_sub, scale, _hidden_map(data, s0, geom))
     flat, unravel = jax.flatten_util.ravel_pytree(y)
     J = np.asarray(jax.jacfwd(lambda v: _residuals(unravel(v), args))(flat), np.float64) * float(scale)
     r = np.asarray(best["r"], np.float64) * float(scale)
@@ -439,4 +881,5 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
                     sun_std=E * np.sqrt(np.maximum(np.diag(cov)[3:6], 0)), covariance=cov,
                     residual_rms=float(np.sqrt(np.mean(resid ** 2))), residual_median_abs=float(np.median(resid)),
                     inlier_fraction=inl, n_pixels=int(np.sum(w_data > 0)), n_sunlit=n_lit,
-                    result="successful", steps=best["steps"], starts=len(starts), cost=best["cost"])
+                    result="successful", steps=best["steps"], starts=len(starts), cost=best["cost"],
+                    indirect="none" if data.indirect is None else data.indirect.mode)

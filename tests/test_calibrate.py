@@ -129,3 +129,148 @@ def test_card_in_full_shade_is_reported_not_fitted():
     _, gb, data = synthetic(geom)
     with pytest.raises(NotIdentifiable):
         fit_lighting(data, geom)
+
+
+# --- indirect light: bounce from the ground and from the card's own faces ----------------------
+
+RHO_GROUND = 0.4
+
+
+def bounce_scene():
+    """The card on the ground, photographed with the light bounced between them: the direct part
+    rendered like :func:`synthetic` (ground albedo 0.4), the card's sky and indirect part
+    iterated to a fixed point of the photo it is gathered from (the card's faces light each other:
+    the error shrinks ~3x per gather, so seven gathers, the last two of ~360 rays per pixel, other
+    seeds than the fit's): the photo a camera would take of this Lambertian scene, up to the
+    hidden-point approximations (one order of bounce for points the camera cannot see)."""
+    from relightjax.calibrate import hidden_sun
+
+    geom = card_scene()
+    gb_hi = rasterize(geom, camera(SS))
+    sun_only = Lighting.create(ambient=[0.0, 0.0, 0.0], suns=[(SUN, TRUE.sun_irradiance[0])])
+    I_sun = np.asarray(bake(gb_hi, geom, sun_only, BakeOptions(sun_samples=1)).irradiance)
+    alb = np.where((np.asarray(gb_hi.part) == 1)[..., None], RHO, RHO_GROUND)
+    box = lambda x: x.reshape(H, SS, W, SS, 3).mean((1, 3))
+    # the ground's own sky term unoccluded (whatever the ground shows, the gather reads it)
+    photo = box(alb / np.pi * (I_sun + np.asarray(TRUE.ambient)))
+    card_sun = box(RHO / np.pi * I_sun)
+    gb = rasterize(geom, camera())
+    for it in range(7):
+        data = card_pixels(photo, gb, [1], albedo=[RHO] * 3, camera=camera(), geom=geom,
+                           rays=64 if it < 5 else 1024, seed=11 + it)
+        ind = data.indirect
+        s = jnp.asarray(SUN, jnp.float32)
+        irr = (jnp.asarray(TRUE.ambient)[:, None] * ind.sky + ind.bounce
+               + jnp.asarray(TRUE.sun_irradiance[0])[:, None] * hidden_sun(ind, s, geom))
+        r, c = np.asarray(data.pixels).T
+        photo = photo.copy()
+        photo[r, c] = card_sun[r, c] + RHO / np.pi * np.asarray(irr).T
+    data = card_pixels(photo, gb, [1], albedo=[RHO] * 3, camera=camera(), geom=geom)
+    # keep the pixels whose samples all lie on one face of the card (no crease or outline mixing)
+    on = (np.asarray(gb_hi.part) == 1).reshape(H, SS, W, SS).all((1, 3))
+    nh = np.asarray(gb_hi.normal).reshape(H, SS, W, SS, 3)
+    on &= (np.abs(nh - nh[:, SS // 2:SS // 2 + 1, :, SS // 2:SS // 2 + 1]).max(-1) < 1e-3).all((1, 3))
+    keep = on[np.asarray(data.pixels)[:, 0], np.asarray(data.pixels)[:, 1]]
+    return geom, photo, gb, eqx_replace(data, weight=data.weight * jnp.asarray(keep, jnp.float32))
+
+
+def eqx_replace(module, **kw):
+    import dataclasses
+
+    return dataclasses.replace(module, **kw)
+
+
+@pytest.fixture(scope="module")
+def bounce():
+    return bounce_scene()
+
+
+def test_indirect_light_view_factors_on_a_uniform_ground():
+    """A vertical and a horizontal face over a wide ground of uniform radiance L_g: the gathered
+    sky view factor and bounce irradiance are the analytic (1 + n.u)/2 and pi L_g (1 - n.u)/2."""
+    s = 50.0  # wide: the sky below the horizon that the ground's edge leaves is negligible
+    upright = quad([[-0.15, 0.0, 0.003], [0.15, 0.0, 0.003], [0.15, 0.0, 0.303], [-0.15, 0.0, 0.303]])
+    flat = quad([[0.3, -0.2, 0.1], [0.6, -0.2, 0.1], [0.6, 0.1, 0.1], [0.3, 0.1, 0.1]])
+    V, F, P = concat(quad([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]]), upright, flat)
+    geom = prepare_geometry(V, F, P)
+    cam = look_at_camera([0.2, -1.4, 0.8], [0.2, 0.0, 0.12], W, H, 160.0)
+    gb = rasterize(geom, cam)
+    Lg = np.array([0.2, 0.15, 0.1], np.float32)
+    # the faces themselves black: only the ground lights them (the flat face sees a sliver of the upright)
+    photo = np.where((np.asarray(gb.part) == 0)[..., None], Lg, 0.0).astype(np.float32)
+    for mode in ("scene", "ground"):
+        data = card_pixels(photo, gb, [1, 2], albedo=[RHO] * 3, camera=cam, geom=geom, indirect=mode)
+        n = np.asarray(data.surf.normal)
+        ind = data.indirect
+        for nz, sky, frac in ((0.0, 0.5, 0.5), (1.0, 1.0, 0.0)):
+            m = np.abs(n[2] - nz) < 1e-3
+            assert m.sum() > 50
+            np.testing.assert_allclose(np.asarray(ind.sky)[:, m].mean(1), sky, atol=0.01)
+            np.testing.assert_allclose(np.asarray(ind.bounce)[:, m].mean(1), np.pi * Lg * frac, rtol=0.03, atol=1e-3)
+
+
+def test_indirect_term_gradients_match_finite_differences(bounce):
+    from relightjax.calibrate import hidden_sun
+
+    geom, _, _, data = bounce
+    ind = data.indirect
+    assert ind is not None and ind.mode == "scene" and ind.num_hidden > 100  # the fin's back, the base behind it
+    s0 = jnp.asarray(SUN, jnp.float32)
+    # the hidden points' sun term: exact (hard visibility) and linearised at s0 agree at s0, with
+    # the linearisation's map as the exact term's Jacobian
+    G = hidden_sun(ind, None, geom, linearise_at=s0)
+    exact = hidden_sun(ind, s0, geom)
+    np.testing.assert_allclose(np.asarray(jnp.einsum("x,cxp->cp", s0, G)), np.asarray(exact), rtol=1e-4, atol=1e-6)
+    with jax.debug_nans(True):
+        Jh = np.asarray(jax.jacfwd(lambda s: hidden_sun(ind, s, geom))(s0))  # (3, M, 3)
+    np.testing.assert_allclose(Jh, np.moveaxis(np.asarray(G), 1, 2), rtol=1e-4, atol=1e-6)
+    # the full model with the indirect light against central differences (soft visibility)
+    width = 3 * data.footprint
+    amb, E = jnp.asarray(TRUE.ambient), jnp.asarray(TRUE.sun_irradiance[0])
+
+    def f(s, a, e):
+        return card_model(s / jnp.linalg.norm(s), a, e, 1.0, data, geom, width)
+
+    with jax.debug_nans(True):
+        Js, Ja, Je = (np.asarray(j) for j in jax.jacfwd(f, argnums=(0, 1, 2))(s0, amb, E))
+    assert np.all(np.isfinite(Js))
+    t = np.array([0.3, -0.8, 0.1], np.float32)
+    h = 2e-3
+    fd = (np.asarray(f(s0 + h * t, amb, E)) - np.asarray(f(s0 - h * t, amb, E))) / (2 * h)
+    # the hidden points' visibility is hard (a second-order term): leave out the few pixels where
+    # one of them flips between the two evaluations (a jump, not a slope)
+    sp, sm = (s0 + d * h * t for d in (1, -1))
+    dh = np.asarray(hidden_sun(ind, sp / jnp.linalg.norm(sp), geom) - hidden_sun(ind, sm / jnp.linalg.norm(sm), geom))
+    lin = np.asarray(jnp.einsum("x,cxp->cp", sp / jnp.linalg.norm(sp) - sm / jnp.linalg.norm(sm), G))
+    smooth = np.all(np.abs(dh - lin) < 1e-5, 0)
+    assert smooth.mean() > 0.99
+    big = (np.abs(fd) > 0.05 * np.abs(fd).max()) & smooth[None, :]
+    assert big.sum() > 20
+    np.testing.assert_allclose((Js @ t)[big], fd[big], rtol=0.05, atol=0.02 * np.abs(fd).max())
+    # the ambient's gradient is rho/pi times the sky view factor (which includes the hidden card
+    # points' share), the sun's rho/pi times its direct and hidden terms
+    M = data.size
+    np.testing.assert_allclose(Ja[0, :, 0], RHO / np.pi * np.asarray(ind.sky)[0], rtol=1e-5, atol=1e-7)
+    assert np.all(Ja[0, :, 1] == 0)
+    direct = np.asarray(card_model(s0, amb * 0, jnp.ones(3), 1.0, data.__class__(
+        L=data.L, surf=data.surf, weight=data.weight, albedo=data.albedo, pixels=data.pixels,
+        footprint=data.footprint), geom, width))
+    np.testing.assert_allclose(Je[0, :, 0], direct[0] + RHO / np.pi * np.asarray(exact)[0], rtol=1e-4, atol=1e-6)
+    assert Ja.shape == (3, M, 3)
+
+
+def test_bounce_light_fit_recovers_the_sun_where_the_papers_model_does_not(bounce):
+    geom, _, _, data = bounce
+    crude = crude_estimate(data, geom)
+    old = fit_lighting(data, geom, init=crude.lighting, indirect="none")
+    new = fit_lighting(data, geom, init=crude.lighting)  # 'auto': the scene's bounce light
+    err_old, err_new = angle_deg(old.sun_direction, SUN), angle_deg(new.sun_direction, SUN)
+    assert err_new < 0.5, (err_new, err_old)
+    assert err_old > 1.0, (err_new, err_old)
+    # the bounce light is no longer taken for sky: the ambient is the sky's own (SCENE_FORMAT)
+    np.testing.assert_allclose(np.asarray(new.lighting.ambient), np.asarray(TRUE.ambient), rtol=0.04)
+    np.testing.assert_allclose(np.asarray(new.lighting.sun_irradiance[0]), np.asarray(TRUE.sun_irradiance[0]),
+                               rtol=0.03)
+    assert np.all(np.asarray(old.lighting.ambient) > 1.15 * np.asarray(TRUE.ambient))
+    with pytest.raises(ValueError):
+        fit_lighting(data, geom, indirect="ground")  # the data carry the 'scene' gather
