@@ -571,10 +571,10 @@ def _grid_search(data: CardData, geom: Geometry, up, n=1500, keep=4):
     order = np.argsort(costs)
     picked = []
     for i in order:  # the best few directions at least 15 degrees apart
+        if len(picked) >= keep:  # keep = 0: no grid starts (was: every direction kept)
+            break
         if all(np.dot(dirs[i], dirs[j]) < math.cos(math.radians(15)) for j in picked):
             picked.append(i)
-        if len(picked) == keep:
-            break
     return dirs[picked], terms[picked]
 
 
@@ -793,8 +793,10 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     starts = []
     if init is not None and init.num_suns:
         starts.append(np.asarray(init.sun_direction[0], np.float32))
-    grid_dirs, grid_terms = _grid_search(data, geom, up, keep=n_starts)
+    grid_dirs, grid_terms = _grid_search(data, geom, up, keep=max(int(n_starts), 0))
     starts += [d for d in grid_dirs]
+    if not starts:
+        raise ValueError("fit_lighting needs a start: give init (e.g. the crude estimate) or n_starts >= 1")
     good = w_data > 0
 
     def reweight(r, w):
