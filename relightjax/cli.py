@@ -91,12 +91,12 @@ def cmd_relight(args) -> int:
     return 0
 
 
-def _estimate(scene, method):
+def _estimate(scene, method, indirect="scene"):
     from .calibrate import NotIdentifiable
     from .pipeline import estimate_lighting
 
     try:
-        return estimate_lighting(scene, method)
+        return estimate_lighting(scene, method, indirect=indirect)
     except NotIdentifiable as e:
         # a property of the photo, not a crash: say it as bad input
         raise SceneError(f"cannot estimate the lighting from the calibration card: {e}", path=scene.path,
@@ -117,7 +117,7 @@ def cmd_fit(args) -> int:
         raise SceneError(f"the output path {args.output!r} is a folder (expected a lighting file name)", key="-o")
     scene = load_scene(args.scene)
     t0 = time.perf_counter()
-    lighting, info = _estimate(scene, args.method)
+    lighting, info = _estimate(scene, args.method, args.indirect)
     info["wall_s"] = time.perf_counter() - t0
     save_lighting(lighting, args.output)
     d = lighting.to_dict()
@@ -166,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="LIGHTING.yaml to write")
     p.add_argument("--method", choices=("fit", "crude"), default="fit",
                    help="'fit': optimistix least squares (default); 'crude': the paper's manual procedure")
+    p.add_argument("--indirect", choices=("scene", "sky", "ground", "none"), default="scene",
+                   help="light on the card besides the sun: 'scene' bounce light gathered from the photo "
+                        "(default), 'sky' sky occlusion only, 'ground', or 'none' (the paper's model)")
     p.set_defaults(func=cmd_fit)
     from .experiment import add_parser as _add_run_parser
 

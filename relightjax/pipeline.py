@@ -45,17 +45,23 @@ def clip_level_of(scene: Scene) -> float | None:
 
 
 def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = None, geom: Geometry | None = None,
-                      shadow_base=None, shadow_tip=None, object_height=None, up=(0.0, 0.0, 1.0)):
+                      shadow_base=None, shadow_tip=None, object_height=None, up=(0.0, 0.0, 1.0),
+                      indirect: str = "scene"):
     """Estimate the original lighting from the scene's calibration card.
 
     ``method``: ``'crude'`` (the paper's section 5, :func:`~relightjax.calibrate.crude_estimate`)
-    or ``'fit'`` (the optimistix fit started from the crude estimate). Returns
+    or ``'fit'`` (the optimistix fit started from the crude estimate). ``indirect``: the light
+    the card receives besides the sun (:func:`~relightjax.calibrate.card_pixels`): ``'scene'``
+    (bounce light gathered from the photo, the default), ``'sky'`` (sky occlusion only),
+    ``'ground'`` or ``'none'`` (the paper's model). Returns
     ``(lighting, info)`` with ``info`` a dict of diagnostics (method, sun uncertainty, residuals).
     """
     from .calibrate import card_pixels, crude_estimate, fit_lighting
 
     if method not in ("fit", "crude"):
         raise SceneError(f"expected 'fit' or 'crude', got {method!r}", key="--method")
+    if indirect not in ("scene", "sky", "ground", "none"):
+        raise SceneError(f"expected 'scene', 'sky', 'ground' or 'none', got {indirect!r}", key="--indirect")
     cal = scene.calibration
     if cal is None:
         raise SceneError("the scene has no 'calibration' block, which light estimation needs",
@@ -64,9 +70,9 @@ def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = No
     gb = gb if gb is not None else rasterize(geom, scene.camera)
     ids = [scene.mesh.part_index(p) for p in cal.parts]
     data = card_pixels(scene.photo, gb, ids, cal.mask, cal.albedo, clip_level_of(scene), scene.photo_invalid,
-                       camera=scene.camera, geom=geom)
+                       camera=scene.camera, geom=geom, indirect=indirect)
     crude = crude_estimate(data, geom, gb, shadow_base, shadow_tip, object_height, up)
-    info = {"method": method, "crude_sun_from": crude.method, "card_pixels": data.size,
+    info = {"method": method, "indirect": indirect, "crude_sun_from": crude.method, "card_pixels": data.size,
             "albedo_known": cal.albedo is not None}
     if method == "crude":
         return crude.lighting, info

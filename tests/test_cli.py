@@ -213,3 +213,20 @@ def test_failed_second_output_leaves_neither(bundle, tmp_path, monkeypatch, capf
     err = capfd.readouterr().err
     assert rc == 2 and "disk full" in err and "out_ratio.exr" in err, err
     assert os.listdir(tmp_path) == []
+
+
+def test_fit_indirect_flag_reaches_the_estimate(tmp_path, capsys):
+    import json
+
+    from relightjax.demo import demo_scene_path
+    from relightjax.scene import load_lighting
+
+    out = tmp_path / "crude.yaml"
+    assert main(["fit", demo_scene_path(), "-o", str(out), "--method", "crude", "--indirect", "none"]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["indirect"] == "none" and info["method"] == "crude"
+    lo = load_lighting(str(out))
+    assert lo.num_suns == 1 and np.all(np.asarray(lo.ambient) > 0)
+    with pytest.raises(SystemExit) as e:  # argparse: a value outside the choices is exit 2
+        main(["fit", demo_scene_path(), "-o", str(out), "--indirect", "bounce"])
+    assert e.value.code == 2
