@@ -3,7 +3,7 @@
 Each case runs the whole pipeline in this process - load, rasterise, bake ``I_o``, build the
 Relighter, then relight frames with a moved sun, an intensity-only change and (on the mesh) an
 added point light - and reports wall times and the process's peak resident set size
-(``getrusage``'s ``ru_maxrss``), which must stay inside the machine's 24 GiB.
+(``VmHWM``), which must stay inside the machine's 24 GiB.
 
     python benchmarks/stress_memory.py --case 24mp [--mp 24] [--json out.json]
     python benchmarks/stress_memory.py --case mesh [--spheres 3 --subdivisions 7] [--json out.json]
@@ -30,6 +30,17 @@ from relightjax.scene import load_scene
 
 
 def peak_rss_gib() -> float:
+    """This process's peak resident set size, GiB: ``VmHWM`` of ``/proc/self/status`` (the
+    high-water mark of this address space). Not ``getrusage``'s ``ru_maxrss``: Linux carries the
+    parent's peak across fork + exec, so a case started from a 4.5 GiB test runner reported
+    4.5 GiB whatever it did."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024 / 2**30  # kB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 2**30  # Linux: KiB
 
 

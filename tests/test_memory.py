@@ -33,9 +33,8 @@ def check_frames(res, cases):
 
 
 def test_8_megapixels_stay_under_half_a_gib_per_megapixel():
-    # ru_maxrss is a peak: at small sizes it is set by compilation, not by the image (a 1 MP and a
-    # 4 MP run peaked at the same RSS in CI), so one run big enough for the arrays to dominate.
-    # Measured here: 24 MP peaked at 5.4 GiB (0.22 GiB per MP); 0.5 GiB per MP keeps 24 MP at
+    # one run big enough for the image's arrays to dominate the peak (at 1 MP compilation and the
+    # imports set it). Measured here: 24 MP peaked at 5.4 GiB (0.22 GiB per MP); 0.5 GiB per MP keeps 24 MP at
     # 12 GiB, inside the 24 GiB machine with room to spare.
     r = run("--case", "24mp", "--mp", "8")
     assert r["megapixels"] > 7.8
