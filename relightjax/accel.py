@@ -35,7 +35,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import Geometry
-from .shadow import orthonormal_basis
+from .shadow import cone_hit, directional_hit, orthonormal_basis
 
 TB = 16  # triangles per block
 SB = 16  # blocks per superblock
@@ -90,11 +90,6 @@ def _morton3(q: np.ndarray) -> np.ndarray:
         return x
 
     return (spread(v[:, 0]) << 2) | (spread(v[:, 1]) << 1) | spread(v[:, 2])
-
-
-def closed_part_orientation(geom: Geometry) -> np.ndarray:
-    """:func:`relightjax.geometry.closed_part_orientation` of ``geom`` (its ``orient`` field)."""
-    return np.asarray(geom.orient)
 
 
 def _blocks(geom: Geometry, cull: bool):
@@ -199,11 +194,6 @@ def _materialise(ok, tree):
     return jax.lax.cond(ok, lambda: tree, lambda: jax.tree_util.tree_map(jnp.zeros_like, tree))
 
 
-def _edge(ux, uy, vx, vy):
-    # the brute-force test's edge function (relightjax.shadow): exactly antisymmetric in (u, v)
-    return (ux * vy - uy * vx) - (vx * uy - vy * ux)
-
-
 def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"], *, skip_away: bool = True,
                                  height_cull: bool = True, closed_cull: bool = True) -> Bool[Array, " N"]:
     """:func:`~relightjax.shadow.occluded_directional_soa` of the indexed samples toward unit
@@ -291,11 +281,8 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
             c = coef[b]  # (10, TB)
             ids = tid[b]
             for j in range(TB):
-                ax, ay, bx_, by_, cx, cy, nx_, ny_, nz_, w_ = (c[r, j] for r in range(10))
-                uax, uay, ubx, uby, ucx, ucy = ax - qx_, ay - qy_, bx_ - qx_, by_ - qy_, cx - qx_, cy - qy_
-                inside = ((_edge(uax, uay, ubx, uby) >= 0) & (_edge(ubx, uby, ucx, ucy) >= 0)
-                          & (_edge(ucx, ucy, uax, uay) >= 0))
-                occ = occ | (inside & (w_ - (nx_ * px + ny_ * py + nz_ * pz) > 0) & (own != ids[j]))
+                occ = occ | (directional_hit(tuple(c[r, j] for r in range(10)), qx_, qy_, px, py, pz)
+                             & (own != ids[j]))
             return occ
 
         def chunk(ci, occ):
@@ -406,11 +393,7 @@ def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"]) 
                 c = coef[b]  # (13, TB)
                 ids = tid[b]
                 for j in range(TB):
-                    r = [c[q, j] for q in range(13)]
-                    e1 = r[0] * dx + r[1] * dy + r[2] * dz
-                    e2 = r[3] * dx + r[4] * dy + r[5] * dz
-                    e3 = r[6] * dx + r[7] * dy + r[8] * dz
-                    hit = (e1 >= 0) & (e2 >= 0) & (e3 >= 0) & (r[9] * px + r[10] * py + r[11] * pz - r[12] > 0)
+                    hit = cone_hit(tuple(c[q, j] for q in range(13)), dx, dy, dz, px, py, pz)
                     occ = occ | (hit & (own != ids[j]))
                 return occ
 

@@ -101,10 +101,16 @@ def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: Bak
     return I.T, sky, sun_terms, point_terms
 
 
-def bake(gb: GBuffer, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions()) -> Bake:
-    """Bake the original irradiance map ``I_o`` of the photo's pixels (once, offline)."""
+def bake(gb: GBuffer, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions(),
+         surf: Surface | None = None) -> Bake:
+    """Bake the original irradiance map ``I_o`` of the photo's pixels (once, offline).
+
+    ``surf``: the G-buffer's samples if already made (:func:`surface_from_gbuffer`, with its
+    shadow index), so :func:`~relightjax.pipeline.prepare` builds them once for the bake and
+    the Relighter."""
     H, W = gb.shape
-    I, sky, st, pt = bake_surface(surface_from_gbuffer(gb, geom), geom, lighting, options)
+    surf = surface_from_gbuffer(gb, geom) if surf is None else surf
+    I, sky, st, pt = bake_surface(surf, geom, lighting, options)
     return Bake(irradiance=I.reshape(H, W, 3), sky=sky.reshape(H, W), sun_terms=st.reshape(lighting.num_suns, H, W),
                 point_terms=pt.reshape(lighting.num_points, H, W), lighting=lighting, sun_samples=options.sun_samples,
                 sky_samples=options.sky_samples)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from .bake import Bake, BakeOptions, bake
+from .bake import Bake, BakeOptions, bake, surface_from_gbuffer
 from .errors import SceneError
 from .geometry import Geometry, prepare_geometry
 from .lights import Lighting
@@ -93,7 +93,8 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
                          path=scene.path, key="lighting")
     geom = geometry_of(scene)
     gb = rasterize(geom, scene.camera)
-    baked = bake(gb, geom, lo, options)
+    surf = surface_from_gbuffer(gb, geom)  # once: with its shadow index on large meshes
+    baked = bake(gb, geom, lo, options, surf=surf)
     r = Relighter.build(scene.photo, gb, geom, baked, clip_level=clip_level_of(scene),
-                        photo_invalid=scene.photo_invalid)
+                        photo_invalid=scene.photo_invalid, surf=surf)
     return Prepared(scene=scene, geometry=geom, gbuffer=gb, bake=baked, relighter=r)

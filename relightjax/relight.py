@@ -69,11 +69,13 @@ class Relighter(eqx.Module):
 
     @staticmethod
     def build(photo: Float[Array, "H W 3"], gb: GBuffer, geom: Geometry, baked: Bake,
-              clip_level: float | None = None, photo_invalid: np.ndarray | None = None) -> "Relighter":
+              clip_level: float | None = None, photo_invalid: np.ndarray | None = None,
+              surf: Surface | None = None) -> "Relighter":
         """Build from the linear photo ``(H, W, 3)``, its G-buffer and the bake of ``I_o``.
 
         ``clip_level``: photo values at or above it (any channel) count as clipped (use ~0.99
         for 8/16-bit sources, None for HDR). ``photo_invalid (H, W)``: pixels known bad.
+        ``surf``: the G-buffer's samples if already made (the bake's), else built here.
         """
         H, W = gb.shape
         L = np.asarray(photo, np.float32).reshape(-1, 3)
@@ -81,7 +83,7 @@ class Relighter(eqx.Module):
             raise ValueError(f"photo has {L.shape[0]} pixels, the G-buffer {H}x{W}")
         lo = baked.lighting
         return Relighter.from_samples(
-            L, surface_from_gbuffer(gb, geom), np.asarray(gb.part).reshape(-1), geom, lo,
+            L, surface_from_gbuffer(gb, geom) if surf is None else surf, np.asarray(gb.part).reshape(-1), geom, lo,
             np.asarray(baked.irradiance).reshape(-1, 3), np.asarray(baked.sky).reshape(-1),
             np.asarray(baked.sun_terms).reshape(lo.num_suns, H * W),
             np.asarray(baked.point_terms).reshape(lo.num_points, H * W), (H, W),

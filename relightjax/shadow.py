@@ -114,6 +114,35 @@ def _reduce_over_triangles(
     return jax.lax.fori_loop(0, nlive, body, occ)
 
 
+def _edge(ux, uy, vx, vy):
+    # 2D cross product of corner offsets from q, made exactly antisymmetric in (u, v) whatever
+    # the compiler's FMA contraction: f(u, v) - f(v, u) negates exactly on a swap. Offsets from q
+    # (not a linear form in q) keep the sign right near vertices, where they are small and exact.
+    return (ux * vy - uy * vx) - (vx * uy - vy * ux)
+
+
+def directional_hit(c, qx, qy, px, py, pz):
+    """One triangle's directional test (the pair test of every sun ray path, brute force and
+    :mod:`relightjax.accel`): ``c = (ax, ay, bx, by, cx, cy, nx, ny, nz, w)`` the light-space
+    corners (counter-clockwise) and the plane oriented toward the light, ``qx, qy`` the points'
+    light-space coordinates, ``px, py, pz`` their internal coordinates."""
+    ax, ay, bx, by, cx, cy, nx_, ny_, nz_, w_ = c
+    uax, uay, ubx, uby, ucx, ucy = ax - qx, ay - qy, bx - qx, by - qy, cx - qx, cy - qy
+    inside = (_edge(uax, uay, ubx, uby) >= 0) & (_edge(ubx, uby, ucx, ucy) >= 0) & (_edge(ucx, ucy, uax, uay) >= 0)
+    return inside & (w_ - (nx_ * px + ny_ * py + nz_ * pz) > 0)
+
+
+def cone_hit(c, Dx, Dy, Dz, px, py, pz):
+    """One triangle's test for segments toward a point light: ``c`` = the three edge normals seen
+    from the light (9 numbers, oriented inside >= 0) and the plane oriented away from the light
+    (``nx, ny, nz, w``); ``D = p - light``."""
+    ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, nx_, ny_, nz_, w_ = c
+    e1 = ax_ * Dx + ay_ * Dy + az_ * Dz
+    e2 = bx_ * Dx + by_ * Dy + bz_ * Dz
+    e3 = cx_ * Dx + cy_ * Dy + cz_ * Dz
+    return (e1 >= 0) & (e2 >= 0) & (e3 >= 0) & (nx_ * px + ny_ * py + nz_ * pz - w_ > 0)
+
+
 def orthonormal_basis(d: Float[Array, "3"]) -> tuple[Array, Array]:
     """Two unit vectors orthogonal to unit ``d`` (Duff et al. 2017, branch-free, no singularity)."""
     sign = jnp.where(d[2] >= 0, 1.0, -1.0).astype(d.dtype)
@@ -194,18 +223,8 @@ def occluded_directional_soa(
     qy = px * e2[0] + py * e2[1] + pz * e2[2]
     ign = ignore_tri
 
-    def edge(ux, uy, vx, vy):
-        # 2D cross product of corner offsets from q, made exactly antisymmetric in (u, v)
-        # whatever the compiler's FMA contraction: f(u, v) - f(v, u) negates exactly on a swap.
-        # Offsets from q (not a linear form in q) keep the sign right near vertices, where the
-        # offsets are small and exact.
-        return (ux * vy - uy * vx) - (vx * uy - vy * ux)
-
     def hit(c, i):
-        ax, ay, bx, by, cx, cy, nx_, ny_, nz_, w_ = c
-        uax, uay, ubx, uby, ucx, ucy = ax - qx, ay - qy, bx - qx, by - qy, cx - qx, cy - qy
-        inside = (edge(uax, uay, ubx, uby) >= 0) & (edge(ubx, uby, ucx, ucy) >= 0) & (edge(ucx, ucy, uax, uay) >= 0)
-        r = inside & (w_ - (nx_ * px + ny_ * py + nz_ * pz) > 0)
+        r = directional_hit(c, qx, qy, px, py, pz)
         return r if ign is None else r & (ign != i)
 
     coeffs = (X[0], Y[0], X[1], Y[1], X[2], Y[2], nx, ny, nz, w)
@@ -262,11 +281,7 @@ def occluded_toward_point_soa(
     ign = ignore_tri
 
     def hit(c, i):
-        ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, nx_, ny_, nz_, w_ = c
-        e1 = ax_ * Dx + ay_ * Dy + az_ * Dz
-        e2 = bx_ * Dx + by_ * Dy + bz_ * Dz
-        e3 = cx_ * Dx + cy_ * Dy + cz_ * Dz
-        r = (e1 >= 0) & (e2 >= 0) & (e3 >= 0) & (nx_ * px + ny_ * py + nz_ * pz - w_ > 0)
+        r = cone_hit(c, Dx, Dy, Dz, px, py, pz)
         return r if ign is None else r & (ign != i)
 
     coeffs = (*nab.T, *nbc.T, *nca.T, nx, ny, nz, w)

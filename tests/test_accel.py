@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from relightjax.accel import MIN_TRIANGLES, SB, TB, build_index, closed_part_orientation, occluded_directional_indexed
+from relightjax.accel import MIN_TRIANGLES, SB, TB, build_index, occluded_directional_indexed
 from relightjax.bake import BakeOptions, bake, surface_from_gbuffer
 from relightjax.geometry import prepare_geometry
 from relightjax.irradiance import Surface, point_term, sky_visibility, sphere_directions, sun_term
@@ -102,7 +102,7 @@ def test_closed_part_orientation():
     parts = [v, f], [v + 3, f[:, ::-1]], [v + 6, f[:-1]], quad([[-9, -9, 0], [9, -9, 0], [9, 9, 0], [-9, 9, 0]])
     V, F, P = concat(*parts)
     geom = prepare_geometry(V, F, P)
-    o = closed_part_orientation(geom)
+    o = np.asarray(geom.orient)
     P = np.asarray(P)
     assert np.all(o[P == 0] == 1) and np.all(o[P == 1] == -1)  # outward, inward wound
     assert np.all(o[P == 2] == 0) and np.all(o[P == 3] == 0)  # a face missing, a quad
@@ -118,7 +118,7 @@ def test_inside_a_closed_room_everything_is_in_shadow(inward):
     V, F, P = concat((rv, rf), (np.asarray(sub.vertices) + [0.5, 0.5, 1.0], np.asarray(sub.faces)))
     geom = prepare_geometry(V, F, P)
     assert geom.num_triangles >= MIN_TRIANGLES
-    o = closed_part_orientation(geom)
+    o = np.asarray(geom.orient)
     assert np.all(o[np.asarray(P) == 0] == (-1 if inward else 1)) and np.all(o[np.asarray(P) == 1] == 1)
     cam = look_at_camera([-2.5, -2.5, 2.5], [1, 1, 0.5], 96, 72, 60.0)
     gb = rasterize(geom, cam)
