@@ -218,3 +218,83 @@ def build(name: str, width: int, height: int, **options) -> rm.SceneDescription:
 
 def num_triangles(desc: rm.SceneDescription) -> int:
     return int(sum(len(p.mesh.faces) for p in desc.parts))
+
+
+# ----------------------------------------------------------------------------------------------
+# charuco: a printed ChArUco board (and single ArUco markers) placed in the courtyard
+# ----------------------------------------------------------------------------------------------
+
+BOARD_ALBEDO = (0.03, 0.80)  # albedo of the printed black and white
+
+
+def printed_aruco(image_u8: np.ndarray, to_world, size_xy, margin: float = 0.0,
+                  name: str = "board") -> rm.Part:
+    """A flat printed sheet: ``image_u8 (h, w)`` (an image from ``cv2.aruco``, row 0 on top) as the
+    albedo of a rectangle whose OpenCV board frame (x along the image's columns, y down its rows,
+    z = x cross y into the sheet, origin at the image's top-left corner) ``to_world (4, 4)`` places
+    in the world; ``size_xy`` its extent along x and y (world units) and ``margin`` a white paper
+    border around it. The front (printed) face looks along ``-z`` of the board frame and the
+    sheet lies exactly in its z = 0 plane (lift ``to_world`` off the surface the sheet lies on:
+    a declared frame 1.5 mm off the rendered sheet shifts the corners by 0.2 px at 6 m)."""
+    T = np.asarray(to_world, np.float64)
+    sx, sy = (float(s) for s in size_xy)
+    m = float(margin)
+    h, w = image_u8.shape[:2]
+    px = w / sx  # texture pixels per world unit
+    pad = int(round(m * px))
+    img = np.pad(np.asarray(image_u8), ((pad, pad), (pad, pad)), constant_values=255)
+    lo, hi = BOARD_ALBEDO
+    tex = (lo + (hi - lo) * (img.astype(np.float32) / 255.0))[..., None].repeat(3, -1)
+    # corners in the board frame: top-left, top-right, bottom-right, bottom-left of the sheet
+    B = np.array([[-m, -m], [sx + m, -m], [sx + m, sy + m], [-m, sy + m]])
+    P = np.c_[B, np.zeros(4), np.ones(4)] @ T.T
+    uv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], np.float64)  # trimesh: v = 0 is the bottom row
+    # winding: front normal along -z of the board frame (x cross y = +z points into the sheet)
+    mesh = shapes._mesh(P[:, :3], [[0, 2, 1], [0, 3, 2]], uv)
+    return rm.Part(name, mesh, tex)
+
+
+def charuco_courtyard(width: int = 1024, height: int = 768, squares=(5, 4), square_length: float = 0.25,
+                      marker_length: float = 0.19, dictionary: str = "DICT_4X4_50", wall_markers: bool = True,
+                      px_per_square: int = 120):
+    """The :func:`courtyard` with a ChArUco board (``cv2.aruco.CharucoBoard``, spanning about a
+    fifth of the image width) lying on the ground in front of the card and, with ``wall_markers``,
+    two single ArUco markers on the back and left walls (ids after the board's).
+
+    Returns ``(SceneDescription, markers)``: ``markers`` is the MARKERS.yaml mapping
+    (SCENE_FORMAT.md, "Camera calibration inputs") that declares where they are."""
+    import cv2
+
+    desc = courtyard(width, height, overcast=False)
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    board = cv2.aruco.CharucoBoard(tuple(squares), square_length, marker_length, d)
+    nx, ny = squares
+    img = board.generateImage((nx * px_per_square, ny * px_per_square), marginSize=0, borderBits=1)
+    # on the ground, printed face up: board x -> world +x, board y -> world -y (z = -z: into the ground)
+    origin = np.array([-1.5, -0.9, 0.0015])  # 1.5 mm above the ground: no coplanar surfaces
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = [1, 0, 0], [0, -1, 0], [0, 0, -1], origin
+    parts = [p for p in desc.parts]
+    parts.append(printed_aruco(img, T, (nx * square_length, ny * square_length), margin=0.5 * square_length))
+    markers = {"dictionary": dictionary, "markers": [],
+               "boards": [{"type": "charuco", "squares": [int(nx), int(ny)], "square_length": float(square_length),
+                           "marker_length": float(marker_length), "to_world": T.tolist()}]}
+    if wall_markers:
+        first = len(board.getIds())
+        size = 0.5
+        # back wall (y = 3, faces -y): marker x -> +x, y -> -z; left wall (x = -4, faces +x): x -> +y, y -> -z
+        for k, (o, ax, ay) in enumerate([((-1.0, 3.0, 2.0), (1, 0, 0), (0, 0, -1)),
+                                         ((-4.0, 0.6, 2.1), (0, 1, 0), (0, 0, -1))]):
+            mid = first + k
+            mimg = cv2.aruco.generateImageMarker(d, mid, 6 * 40)
+            Tm = np.eye(4)
+            Tm[:3, 0], Tm[:3, 1] = ax, ay
+            Tm[:3, 2] = np.cross(ax, ay)
+            Tm[:3, 3] = np.asarray(o, np.float64) - 0.0015 * Tm[:3, 2]
+            parts.append(printed_aruco(mimg, Tm, (size, size), margin=0.1, name=f"marker{mid}"))
+            corners = np.c_[[[0, 0], [size, 0], [size, size], [0, size]], np.zeros(4), np.ones(4)] @ Tm.T
+            markers["markers"].append({"id": int(mid), "corners": corners[:, :3].tolist()})
+    if not markers["markers"]:
+        del markers["markers"]
+    desc = rm.SceneDescription(parts, desc.camera, desc.original, desc.targets, desc.calibration)
+    return desc, markers
