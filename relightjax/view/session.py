@@ -1,0 +1,364 @@
+"""One viewer session: a prepared scene, the newest view parameters, and the frame loop.
+
+Both front ends (the starlette page of :mod:`relightjax.view.server` and the notebook widget of
+:mod:`relightjax.view.widget`) are thin transports around a :class:`ViewSession`: they hand it
+every message from the page (:meth:`ViewSession.receive`) and deliver what it sends through the
+``send(header, payload)`` callable given to :meth:`ViewSession.attach`.
+
+Frames. :func:`frame_u8` is one jitted function per view mode: relight (the public
+``prep.relighter(lighting)``), exposure, the sRGB curve and the conversion to 8 bits all run
+inside it, so only ``H * W * 3`` bytes leave XLA. While parameters keep arriving a frame is sent
+as JPEG (OpenCV's libjpeg-turbo, 2.4 ms at 1 MP, measured in ``docs/viewer.md``); when no new
+parameters came for ``idle_s`` the same parameters are sent again losslessly (PNG).
+
+Flow control. Only the newest parameters are kept (a new ``params`` message replaces a pending
+one, it is never queued), one render runs at a time in a worker thread, and a frame is not sent
+while ``max_in_flight`` earlier frames are not yet acknowledged by the page (``ack``), so a burst
+of input never queues up work: a burst renders the first and the last parameters.
+
+Messages from the page (JSON objects; anything else is answered with ``{"type": "error"}`` and
+the session carries on):
+
+- ``{"type": "params", "seq": int, "params": {"lighting": LIGHTING, "mode": "relit" | "original"
+  | "ratio", "exposure": stops}}`` with ``LIGHTING`` the mapping of a lighting file (validated by
+  :func:`relightjax.scene.parse_lighting`, the same rules as a file);
+- ``{"type": "ack", "seq": int}``: the frame ``seq`` was painted;
+- ``{"type": "save_lighting"}`` / ``{"type": "save_image"}``: no other key; in particular never
+  a path: the file goes to the page as a download, or into the folder named when the session
+  was made (``save_dir``), under a name the session chooses;
+- ``{"type": "stats"}``: counters (frames rendered, by format).
+
+What the session sends: ``hello`` (image size, camera, the initial parameters), ``frame``
+(header + encoded image bytes), ``error``, ``download`` (header + file bytes), ``saved``,
+``stats``.
+"""
+
+from __future__ import annotations
+
+import datetime
+import functools
+import json
+import os
+import threading
+import time
+from typing import Callable
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import yaml
+
+from ..errors import SceneError
+from ..lights import Lighting
+from ..scene import lighting_to_yaml_dict, parse_lighting
+
+MODES = ("relit", "original", "ratio")
+EXPOSURE_RANGE = (-10.0, 10.0)
+_MESSAGE_KEYS = {"params": ("type", "seq", "params"), "ack": ("type", "seq"), "save_lighting": ("type",),
+                 "save_image": ("type",), "stats": ("type",)}
+_PARAM_KEYS = ("lighting", "mode", "exposure")
+
+Send = Callable[[dict, "bytes | None"], None]
+
+
+def _srgb_encode(x):
+    # IEC 61966-2-1, on values already clipped to [0, 1]
+    return jnp.where(x <= 0.0031308, 12.92 * x, 1.055 * jnp.power(jnp.maximum(x, 0.0031308), 1 / 2.4) - 0.055)
+
+
+@functools.partial(jax.jit, static_argnames=("mode", "bgr"))
+def frame_u8(relighter, photo, lighting: Lighting, exposure, mode: str = "relit", bgr: bool = False):
+    """One displayed frame: ``(H, W, 3) uint8`` sRGB of the relit image (``mode='relit'``), the
+    photo (``'original'``) or the ratio map ``I_r / I_o`` shown as ``ratio / 2`` (so 1 is mid
+    grey, ``'ratio'``), each scaled by ``2 ** exposure``. ``photo (H, W, 3) float32`` linear;
+    ``bgr`` flips the channel order (what OpenCV's encoders take)."""
+    if mode == "relit":
+        lin = relighter(lighting)
+    elif mode == "original":
+        lin = photo
+    elif mode == "ratio":
+        lin = 0.5 * relighter(lighting, return_aux=True)[1]["ratio"]
+    else:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    lin = jnp.clip(jnp.nan_to_num(lin * jnp.exp2(exposure), nan=0.0), 0.0, 1.0)
+    u8 = (_srgb_encode(lin) * 255.0 + 0.5).astype(jnp.uint8)
+    return u8[..., ::-1] if bgr else u8
+
+
+class MessageError(ValueError):
+    """A message from the page that the session cannot use (answered with an error reply)."""
+
+
+def _number(v, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        raise MessageError(f"{what}: expected a finite number, got {json.dumps(v)[:40]}")
+    return float(v)
+
+
+def parse_params(p) -> tuple[Lighting, dict]:
+    """Validate the ``params`` of a message: ``(Lighting, plain dict of the parameters)``."""
+    if not isinstance(p, dict):
+        raise MessageError("params: expected an object with keys lighting, mode, exposure")
+    extra = sorted(set(p) - set(_PARAM_KEYS))
+    if extra:
+        raise MessageError(f"params: unknown key {extra[0]!r} (expected {', '.join(_PARAM_KEYS)})")
+    if "lighting" not in p:
+        raise MessageError("params: missing key 'lighting'")
+    try:
+        lighting = parse_lighting(p["lighting"], "<message>", key_prefix="lighting")
+    except SceneError as e:
+        raise MessageError(str(e).removeprefix("<message>: ")) from None
+    mode = p.get("mode", "relit")
+    if mode not in MODES:
+        raise MessageError(f"params.mode: expected one of {', '.join(MODES)}, got {json.dumps(mode)[:40]}")
+    exposure = _number(p.get("exposure", 0.0), "params.exposure")
+    if not EXPOSURE_RANGE[0] <= exposure <= EXPOSURE_RANGE[1]:
+        raise MessageError(f"params.exposure: expected stops in [{EXPOSURE_RANGE[0]:g}, {EXPOSURE_RANGE[1]:g}], "
+                           f"got {exposure:g}")
+    return lighting, {"lighting": lighting_to_yaml_dict(lighting), "mode": mode, "exposure": exposure}
+
+
+def parse_message(raw) -> dict:
+    """A page message (JSON text or an already decoded object) checked against the protocol."""
+    if isinstance(raw, (bytes, bytearray)):
+        raise MessageError("expected a JSON text message, got binary data")
+    if isinstance(raw, str):
+        try:
+            raw = json.loads(raw)
+        except (ValueError, RecursionError):
+            raise MessageError("the message is not valid JSON") from None
+    if not isinstance(raw, dict):
+        raise MessageError("expected a JSON object with a 'type'")
+    kind = raw.get("type")
+    if kind not in _MESSAGE_KEYS:
+        raise MessageError(f"unknown message type {json.dumps(kind)[:40]} (expected one of {', '.join(_MESSAGE_KEYS)})")
+    extra = sorted(set(raw) - set(_MESSAGE_KEYS[kind]))
+    if extra:
+        why = " (the session chooses where files go)" if kind.startswith("save") else ""
+        raise MessageError(f"{kind}: unknown key {extra[0]!r}{why}")
+    if "seq" in _MESSAGE_KEYS[kind]:
+        seq = raw.get("seq")
+        if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+            raise MessageError(f"{kind}: expected a non-negative integer 'seq', got {json.dumps(seq)[:40]}")
+    return raw
+
+
+class ViewSession:
+    """A prepared scene (:class:`relightjax.pipeline.Prepared`) behind one viewer.
+
+    ``lighting``: the initial lighting (default the scene's original lighting). ``save_dir``: a
+    folder for "save" (None: saved files go to the page as downloads). ``idle_s``: the pause in
+    input after which the last frame is re-sent losslessly; ``max_in_flight``: frames sent but
+    not yet acknowledged by the page before rendering waits; ``jpeg_quality``.
+    """
+
+    def __init__(self, prepared, lighting: Lighting | None = None, save_dir: str | None = None,
+                 idle_s: float = 0.2, max_in_flight: int = 2, jpeg_quality: int = 85):
+        if save_dir is not None and not os.path.isdir(save_dir):
+            raise SceneError(f"the folder {save_dir!r} does not exist", key="--save-dir")
+        self.prepared = prepared
+        self.save_dir = None if save_dir is None else os.path.abspath(save_dir)
+        self.idle_s = float(idle_s)
+        self.max_in_flight = int(max_in_flight)
+        self.jpeg_quality = int(jpeg_quality)
+        self.photo = jnp.asarray(prepared.scene.photo, jnp.float32)
+        H, W = prepared.gbuffer.shape
+        self.shape = (int(H), int(W))
+        lo = lighting if lighting is not None else prepared.bake.lighting
+        self._lighting, self.params = parse_params({"lighting": lighting_to_yaml_dict(lo)})
+        self.stats = {"frames": 0, "jpeg": 0, "png": 0, "errors": 0, "messages": 0}
+        self._cond = threading.Condition()
+        self._pending = None  # (seq, Lighting, params) newest not yet rendered
+        self._last = None  # (seq, Lighting, params) last rendered
+        self._last_lossless = True
+        self._last_input = 0.0
+        self._in_flight: list[int] = []
+        self._send: Send | None = None
+        self._closed = False
+        self._worker: threading.Thread | None = None
+        self._saves = 0
+
+    # ------------------------------------------------------------------------------ frames
+    def render(self, lighting: Lighting, params: dict, lossless: bool) -> tuple[np.ndarray, bytes, dict]:
+        """Render and encode one frame: ``(rgb uint8 (H, W, 3), encoded bytes, timings dict)``."""
+        t0 = time.perf_counter()
+        bgr = frame_u8(self.prepared.relighter, self.photo, lighting, jnp.float32(params["exposure"]),
+                       mode=params["mode"], bgr=True)
+        bgr = np.asarray(jax.block_until_ready(bgr))
+        t1 = time.perf_counter()
+        if lossless:
+            ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+        else:
+            ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise RuntimeError("frame encoding failed")
+        t2 = time.perf_counter()
+        return bgr[..., ::-1], buf.tobytes(), {"render_ms": (t1 - t0) * 1e3, "encode_ms": (t2 - t1) * 1e3}
+
+    def hello(self) -> dict:
+        """The first message to a page: image size, camera (OpenCV K, R, t: the page unprojects
+        point-light drags with them; distortion ignored), the current parameters."""
+        cam = self.prepared.scene.camera
+        H, W = self.shape
+        return {"type": "hello", "width": W, "height": H, "K": np.asarray(cam.K).tolist(),
+                "R": np.asarray(cam.R).tolist(), "t": np.asarray(cam.t).tolist(),
+                "up": [0.0, 0.0, 1.0], "params": self.params, "modes": list(MODES),
+                "save_to": "folder" if self.save_dir else "download",
+                "triangles": int(self.prepared.scene.mesh.num_triangles)}
+
+    # ------------------------------------------------------------------------------ transport
+    def attach(self, send: Send) -> None:
+        """Make ``send(header, payload_or_None)`` the page's transport (replacing any earlier
+        one: the newest page takes over), send it ``hello`` and a first frame."""
+        with self._cond:
+            self._send = send
+            self._in_flight.clear()
+            seq = self._last[0] if self._last else 0
+            self._pending = (seq, self._lighting, self.params)
+            self._cond.notify_all()
+        send(self.hello(), None)
+        self._ensure_worker()
+
+    def detach(self, send: Send) -> None:
+        """Forget ``send`` if it is still the current transport."""
+        with self._cond:
+            if self._send is send:
+                self._send = None
+                self._in_flight.clear()
+            self._cond.notify_all()
+
+    def close(self) -> None:
+        """Stop the worker thread (it ends within one frame)."""
+        with self._cond:
+            self._closed = True
+            self._send = None
+            self._cond.notify_all()
+        if self._worker is not None and self._worker is not threading.current_thread():
+            self._worker.join(timeout=30)
+
+    def _reply(self, header: dict, payload: bytes | None = None) -> None:
+        send = self._send
+        if send is not None:
+            send(header, payload)
+
+    def receive(self, raw) -> None:
+        """Handle one message from the page (JSON text or object); a message that cannot be
+        used gets an ``error`` reply naming what was wrong, and nothing else changes."""
+        self.stats["messages"] += 1
+        seq = None
+        try:
+            msg = parse_message(raw)
+            kind, seq = msg["type"], msg.get("seq")
+            if kind == "params":
+                lighting, params = parse_params(msg["params"])
+                with self._cond:
+                    self._pending = (msg["seq"], lighting, params)  # replaces, never queues
+                    self._last_input = time.monotonic()
+                    self._cond.notify_all()
+            elif kind == "ack":
+                with self._cond:
+                    if msg["seq"] in self._in_flight:
+                        # frames are painted in order: everything up to this one is done
+                        del self._in_flight[: self._in_flight.index(msg["seq"]) + 1]
+                    self._cond.notify_all()
+            elif kind == "stats":
+                self._reply({"type": "stats", **self.stats})
+            elif kind == "save_lighting":
+                self._save_lighting()
+            elif kind == "save_image":
+                self._save_image()
+        except MessageError as e:
+            self.stats["errors"] += 1
+            self._reply({"type": "error", "message": str(e), **({"seq": seq} if seq is not None else {})})
+
+    # ------------------------------------------------------------------------------ saving
+    def _current(self):
+        with self._cond:
+            cur = self._pending or self._last
+        return cur if cur is not None else (0, self._lighting, self.params)
+
+    def _file_name(self, stem: str, ext: str) -> str:
+        self._saves += 1
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        return f"{stem}-{stamp}-{self._saves}{ext}"
+
+    def _deliver(self, name: str, data: bytes, mime: str) -> None:
+        if self.save_dir is None:
+            self._reply({"type": "download", "name": name, "mime": mime}, data)
+            return
+        path = os.path.join(self.save_dir, name)
+        with open(path, "xb") as fh:  # a name the session made: never overwrite
+            fh.write(data)
+        self._reply({"type": "saved", "name": name})
+
+    def _save_lighting(self) -> None:
+        """The current lighting as a lighting file that ``relightjax relight`` reads."""
+        _, lighting, _ = self._current()
+        d = lighting_to_yaml_dict(lighting)
+        parse_lighting(d, "<saved lighting>", key_prefix="")
+        text = yaml.safe_dump(d, sort_keys=False, default_flow_style=None)
+        self._deliver(self._file_name("lighting", ".yaml"), text.encode(), "application/yaml")
+
+    def _save_image(self) -> None:
+        """The full-resolution displayed frame as PNG (and, into ``save_dir``, the linear relit
+        image as EXR beside it)."""
+        _, lighting, params = self._current()
+        _, png, _ = self.render(lighting, params, lossless=True)
+        name = self._file_name("relit" if params["mode"] == "relit" else params["mode"], ".png")
+        if self.save_dir is not None:
+            from ..io import write_image
+
+            write_image(os.path.join(self.save_dir, name[:-4] + ".exr"),
+                        np.asarray(self.prepared.relighter(lighting)))
+        self._deliver(name, png, "image/png")
+
+    # ------------------------------------------------------------------------------ worker
+    def _ensure_worker(self) -> None:
+        if self._worker is None or not self._worker.is_alive():
+            self._worker = threading.Thread(target=self._run, name="relightjax-view-frames", daemon=True)
+            self._worker.start()
+
+    def _next_job(self):
+        """Block until there is something to render: ``(seq, lighting, params, lossless)`` or
+        None when closed."""
+        with self._cond:
+            while True:
+                if self._closed:
+                    return None
+                ready = self._send is not None and len(self._in_flight) < self.max_in_flight
+                if ready and self._pending is not None:
+                    job, self._pending = self._pending, None
+                    return (*job, False)
+                if ready and self._last is not None and not self._last_lossless:
+                    wait = self._last_input + self.idle_s - time.monotonic()
+                    if wait <= 0:
+                        return (*self._last, True)
+                    self._cond.wait(wait)
+                else:
+                    self._cond.wait(1.0)
+
+    def _run(self) -> None:
+        while True:
+            job = self._next_job()
+            if job is None:
+                return
+            seq, lighting, params, lossless = job
+            try:
+                _, data, times = self.render(lighting, params, lossless)
+            except Exception as e:  # noqa: BLE001 - reported to the page, the loop goes on
+                self.stats["errors"] += 1
+                self._reply({"type": "error", "message": f"rendering failed: {type(e).__name__}: {e}", "seq": seq})
+                with self._cond:
+                    self._last, self._last_lossless = (seq, lighting, params), True
+                continue
+            fmt = "png" if lossless else "jpeg"
+            self.stats["frames"] += 1
+            self.stats[fmt] += 1
+            with self._cond:
+                self._last, self._last_lossless = (seq, lighting, params), lossless
+                self._lighting, self.params = lighting, params
+                self._in_flight.append(seq)
+            H, W = self.shape
+            self._reply({"type": "frame", "seq": seq, "format": fmt, "width": W, "height": H,
+                         "frames": self.stats["frames"], **{k: round(v, 3) for k, v in times.items()}}, data)
