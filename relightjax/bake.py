@@ -10,6 +10,7 @@ relighting with the original lighting returns the photo exactly).
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
@@ -22,6 +23,9 @@ from .irradiance import (Surface, combine, point_term, soft_sun_term, sky_visibi
                          sun_cone_samples)
 from .lights import Lighting
 from .raster import GBuffer
+
+if TYPE_CHECKING:
+    from .transport import Indirect
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +45,9 @@ class Bake(eqx.Module):
 
     ``irradiance (H, W, 3)`` the original irradiance ``I_o``; ``sky (H, W)`` sky visibility
     (ones for constant ambient); ``sun_terms (S, H, W)``, ``point_terms (P, H, W)`` unit terms;
-    ``lighting`` the original lighting; ``sun_samples``/``sky_samples`` as baked.
+    ``lighting`` the original lighting; ``sun_samples``/``sky_samples`` as baked;
+    ``indirect``: the :class:`~relightjax.transport.Indirect` light when interreflection is on
+    (then ``irradiance`` is direct + indirect and ``sky`` the gather rays' escaped share).
     """
 
     irradiance: Float[Array, "H W 3"]
@@ -51,6 +57,7 @@ class Bake(eqx.Module):
     lighting: Lighting
     sun_samples: int = eqx.field(static=True, default=1)
     sky_samples: int = eqx.field(static=True, default=0)
+    indirect: "Indirect | None" = None
 
 
 def surface_from_gbuffer(gb: GBuffer, geom: Geometry | None = None, index: bool | None = None) -> Surface:
@@ -75,10 +82,15 @@ _sky = jax.jit(sky_visibility)
 _combine = jax.jit(combine)
 
 
-def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions()):
-    """Unit terms and ``I_o`` at arbitrary surface samples: ``(I_o (N,3), sky (N,), suns (S,N), points (P,N))``."""
+def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions(),
+                 sky=None):
+    """Unit terms and ``I_o`` at arbitrary surface samples: ``(I_o (N,3), sky (N,), suns (S,N), points (P,N))``.
+    ``sky (N,)``: a sky visibility to use instead of the options' (indirect light supplies the
+    escaped share of its gather rays)."""
     N = surf.size
-    if options.sky_samples > 0 and options.shadows:
+    if sky is not None:
+        sky = jnp.where(surf.valid, jnp.asarray(sky, jnp.float32), 0.0)
+    elif options.sky_samples > 0 and options.shadows:
         dirs = jnp.asarray(sphere_directions(options.sky_samples, options.seed))
         sky = _sky(surf, dirs, geom)
     else:
@@ -102,15 +114,43 @@ def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: Bak
 
 
 def bake(gb: GBuffer, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions(),
-         surf: Surface | None = None) -> Bake:
+         surf: Surface | None = None, sky=None) -> Bake:
     """Bake the original irradiance map ``I_o`` of the photo's pixels (once, offline).
 
     ``surf``: the G-buffer's samples if already made (:func:`surface_from_gbuffer`, with its
     shadow index), so :func:`~relightjax.pipeline.prepare` builds them once for the bake and
-    the Relighter."""
+    the Relighter. ``sky (H * W,)``: a sky visibility to use instead of the options' (the
+    escaped share of the indirect light's gather rays, :func:`with_indirect`)."""
     H, W = gb.shape
     surf = surface_from_gbuffer(gb, geom) if surf is None else surf
-    I, sky, st, pt = bake_surface(surf, geom, lighting, options)
+    I, sky, st, pt = bake_surface(surf, geom, lighting, options, sky=sky)
     return Bake(irradiance=I.reshape(H, W, 3), sky=sky.reshape(H, W), sun_terms=st.reshape(lighting.num_suns, H, W),
                 point_terms=pt.reshape(lighting.num_points, H, W), lighting=lighting, sun_samples=options.sun_samples,
                 sky_samples=options.sky_samples)
+
+
+def with_sky(baked: Bake, sky, valid) -> Bake:
+    """The bake with another sky visibility ``(H * W,)`` (the indirect light's escaped share):
+    ``I_o`` recombined from the same unit terms."""
+    H, W = baked.irradiance.shape[:2]
+    lt = baked.lighting
+    s = jnp.where(jnp.asarray(valid).reshape(-1), jnp.asarray(sky, jnp.float32).reshape(-1), 0.0)
+    I = _combine(lt.ambient, s, lt.sun_irradiance, baked.sun_terms.reshape(lt.num_suns, H * W), lt.point_intensity,
+                 baked.point_terms.reshape(lt.num_points, H * W))
+    return Bake(irradiance=jnp.moveaxis(I.reshape(3, H, W), 0, -1), sky=s.reshape(H, W), sun_terms=baked.sun_terms,
+                point_terms=baked.point_terms, lighting=lt, sun_samples=baked.sun_samples, sky_samples=baked.sky_samples)
+
+
+def with_indirect(baked: Bake, indirect: "Indirect") -> Bake:
+    """The bake with indirect light added: ``I_o = D_o + sum_l rgb_l E_l`` (the unit indirect
+    terms of :class:`~relightjax.transport.Indirect`, the same sum a frame makes, so relighting
+    with the original lighting still returns the photo). ``baked`` must have been made with the
+    indirect light's sky (:func:`bake` ``sky=``)."""
+    from .transport import _combine_indirect, light_weights
+
+    H, W = baked.irradiance.shape[:2]
+    E = _combine_indirect(jnp.asarray(light_weights(baked.lighting)), indirect.terms)
+    I = baked.irradiance + jnp.moveaxis(E.reshape(3, H, W), 0, -1)
+    return Bake(irradiance=I, sky=baked.sky, sun_terms=baked.sun_terms, point_terms=baked.point_terms,
+                lighting=baked.lighting, sun_samples=baked.sun_samples, sky_samples=baked.sky_samples,
+                indirect=indirect)

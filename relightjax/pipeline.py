@@ -9,13 +9,19 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from .bake import Bake, BakeOptions, bake, surface_from_gbuffer
+import time
+
+import numpy as np
+
+from . import transport
+from .bake import Bake, BakeOptions, bake, surface_from_gbuffer, with_indirect, with_sky
 from .errors import SceneError
 from .geometry import Geometry, prepare_geometry
 from .lights import Lighting
 from .raster import GBuffer, rasterize
 from .relight import Relighter
 from .scene import Scene
+from .transport import TransportOptions
 
 # 8/16-bit photos clip at their white point; 254.5/255 in sRGB is 0.9911 in linear
 LDR_CLIP_LEVEL = 0.991
@@ -31,6 +37,7 @@ class Prepared:
     gbuffer: GBuffer
     bake: Bake
     relighter: Relighter
+    interreflection: dict = dataclasses.field(default_factory=dict)
 
 
 def geometry_of(scene: Scene) -> Geometry:
@@ -84,17 +91,66 @@ def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = No
     return fit.lighting, info
 
 
-def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions = BakeOptions()) -> Prepared:
+def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions = BakeOptions(),
+            interreflection: str = "off", transport_options: TransportOptions | None = None) -> Prepared:
     """Rasterise the scene's camera, bake ``I_o`` under ``original`` (default: the scene's own
-    ``lighting``) and build the :class:`Relighter`."""
+    ``lighting``) and build the :class:`Relighter`.
+
+    ``interreflection``: ``'off'`` (the paper's direct model), ``'on'`` (multi-bounce indirect
+    light in both ``I_o`` and ``I_r``, :mod:`relightjax.transport`) or ``'auto'`` (a cheap probe
+    of the transport decides, :func:`relightjax.transport.decide`). ``transport_options``: its
+    settings (default: :class:`~relightjax.transport.TransportOptions` with the scene's
+    ``reflectance`` values). What was decided and measured is in ``Prepared.interreflection``.
+    """
     lo = original if original is not None else scene.lighting
     if lo is None:
         raise SceneError("the scene has no original 'lighting' block, which relighting needs",
                          path=scene.path, key="lighting")
+    if interreflection not in transport.MODES:
+        raise SceneError(f"expected one of {', '.join(transport.MODES)}, got {interreflection!r}",
+                         key="--interreflection")
     geom = geometry_of(scene)
     gb = rasterize(geom, scene.camera)
     surf = surface_from_gbuffer(gb, geom)  # once: with its shadow index on large meshes
-    baked = bake(gb, geom, lo, options, surf=surf)
+    info: dict = {"mode": interreflection, "on": False}
+    topts = transport_options if transport_options is not None else transport_options_of(scene)
+    if interreflection == "off":
+        baked = bake(gb, geom, lo, options, surf=surf)
+    else:
+        t0 = time.perf_counter()
+        on = interreflection == "on"
+        direct = bake(gb, geom, lo, options, surf=surf)  # the unit terms, once (the sky is replaced)
+        if not on:
+            probe = dataclasses.replace(transport.PROBE, part_reflectance=topts.part_reflectance, seed=topts.seed)
+            _, est = _bake_indirect(scene, gb, geom, direct, lo, options, probe)
+            on = transport.decide(est)
+            info["probe"] = {"indirect_share": est.indirect_share, "spread_off": est.spread_off,
+                             "spread_on": est.spread_on, "seconds": time.perf_counter() - t0}
+        if on:
+            baked, est = _bake_indirect(scene, gb, geom, direct, lo, options, topts)
+            info.update(baked.indirect.info)
+        else:
+            baked = direct
+        info["on"] = bool(on)
+        info["prepare_indirect_s"] = time.perf_counter() - t0
     r = Relighter.build(scene.photo, gb, geom, baked, clip_level=clip_level_of(scene),
                         photo_invalid=scene.photo_invalid, surf=surf)
-    return Prepared(scene=scene, geometry=geom, gbuffer=gb, bake=baked, relighter=r)
+    return Prepared(scene=scene, geometry=geom, gbuffer=gb, bake=baked, relighter=r, interreflection=info)
+
+
+def transport_options_of(scene: Scene) -> TransportOptions:
+    """Default transport settings with the scene's given per-part ``reflectance`` (scene.yaml)."""
+    given = getattr(scene, "reflectance", None) or {}
+    pairs = tuple((scene.mesh.part_index(k), tuple(float(x) for x in v)) for k, v in given.items())
+    return TransportOptions(part_reflectance=pairs)
+
+
+def _bake_indirect(scene, gb, geom, direct0: Bake, lo, options, topts):
+    lay = transport.build_layout(gb, geom, float(scene.camera.K[0, 0]), topts)
+    direct = with_sky(direct0, lay.pixel_sky, np.asarray(gb.valid))
+    H, W = gb.shape
+    ind, _, est = transport.build(gb, geom, float(scene.camera.K[0, 0]), scene.photo, lo,
+                                  np.asarray(direct.sun_terms).reshape(lo.num_suns, H * W),
+                                  np.asarray(direct.point_terms).reshape(lo.num_points, H * W), options, topts,
+                                  clip_level=clip_level_of(scene), photo_invalid=scene.photo_invalid, layout=lay)
+    return with_indirect(direct, ind), est

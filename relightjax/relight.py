@@ -38,6 +38,7 @@ from .geometry import Geometry
 from .irradiance import Surface, combine, point_term, sun_term
 from .lights import Lighting
 from .raster import GBuffer
+from .transport import Transport, combine_indirect
 
 RELIABLE_REL = 1e-2
 DELTA_REL = 1e-3
@@ -66,6 +67,8 @@ class Relighter(eqx.Module):
     point_terms_o: Float[Array, "P0 N"]
     geom: Geometry
     shape: tuple[int, int] = eqx.field(static=True)
+    transport: "Transport | None" = None
+    indirect_o: Float[Array, "L0 3 N"] | None = None
 
     @staticmethod
     def build(photo: Float[Array, "H W 3"], gb: GBuffer, geom: Geometry, baked: Bake,
@@ -87,14 +90,16 @@ class Relighter(eqx.Module):
             np.asarray(baked.irradiance).reshape(-1, 3), np.asarray(baked.sky).reshape(-1),
             np.asarray(baked.sun_terms).reshape(lo.num_suns, H * W),
             np.asarray(baked.point_terms).reshape(lo.num_points, H * W), (H, W),
-            clip_level=clip_level, photo_invalid=photo_invalid)
+            clip_level=clip_level, photo_invalid=photo_invalid, indirect=baked.indirect)
 
     @staticmethod
     def from_samples(L, surf: Surface, part, geom: Geometry, lo: Lighting, Io, sky, sun_terms, point_terms,
-                     shape, clip_level=None, photo_invalid=None) -> "Relighter":
+                     shape, clip_level=None, photo_invalid=None, indirect=None) -> "Relighter":
         """Build from flattened samples (pixels, or the vertices of the per-vertex variant):
         ``L (N, 3)`` observed values, ``surf``, ``part (N,)``, baked ``Io (N, 3)``, ``sky (N,)``,
-        ``sun_terms (S0, N)``, ``point_terms (P0, N)``; ``shape`` the output shape (prod = N)."""
+        ``sun_terms (S0, N)``, ``point_terms (P0, N)``; ``shape`` the output shape (prod = N);
+        ``indirect``: the bake's :class:`~relightjax.transport.Indirect` light (``Io`` then
+        includes it), or None for the paper's direct model."""
         L = np.asarray(L, np.float32)
         Io = np.asarray(Io, np.float32)
         valid = np.asarray(surf.valid)
@@ -129,7 +134,9 @@ class Relighter(eqx.Module):
             delta=jnp.asarray(DELTA_REL * med),
             sun_direction_o=lo.sun_direction, sun_diameter_o=lo.sun_angular_diameter_deg,
             sun_terms_o=jnp.asarray(sun_terms, jnp.float32), point_position_o=lo.point_position,
-            point_terms_o=jnp.asarray(point_terms, jnp.float32), geom=geom, shape=tuple(shape))
+            point_terms_o=jnp.asarray(point_terms, jnp.float32), geom=geom, shape=tuple(shape),
+            transport=None if indirect is None else indirect.transport,
+            indirect_o=None if indirect is None else indirect.terms)
 
     def __call__(self, lighting: Lighting, return_aux: bool = False):
         """Relit image ``(H, W, 3)`` float32 linear; with ``return_aux`` also a dict with
@@ -169,7 +176,57 @@ class Relighter(eqx.Module):
         pt = [point(lighting.point_position[j]) for j in range(lighting.num_points)]
         st = jnp.stack(st) if st else jnp.zeros((0, N), jnp.float32)
         pt = jnp.stack(pt) if pt else jnp.zeros((0, N), jnp.float32)
-        return combine(lighting.ambient, self.sky, lighting.sun_irradiance, st, lighting.point_intensity, pt)
+        direct = combine(lighting.ambient, self.sky, lighting.sun_irradiance, st, lighting.point_intensity, pt)
+        if self.transport is None:
+            return direct
+        return direct + self._indirect(lighting)
+
+    def _indirect(self, lighting: Lighting) -> Float[Array, "3 N"]:
+        """Indirect irradiance at the pixels: the cached unit terms of lights that match an
+        original one (and the ambient, whose geometry never changes) re-weighted by their new
+        RGB, plus one pass of the transport for the direct light of the others at the patches."""
+        tr, s = self.transport, self.transport.samples
+        M = tr.num_patches
+        S0, P0 = self.sun_direction_o.shape[0], self.point_position_o.shape[0]
+        L0 = 1 + S0 + P0
+        W = [lighting.ambient] + [jnp.zeros(3, jnp.float32)] * (L0 - 1)
+        new = jnp.zeros((3, M), jnp.float32)
+        zero = lambda: jnp.zeros((M,), jnp.float32)
+        any_new = jnp.zeros((), bool)
+
+        for i in range(lighting.num_suns):
+            d, a, rgb = lighting.sun_direction[i], lighting.sun_angular_diameter_deg[i], lighting.sun_irradiance[i]
+            if S0:
+                same = jnp.all(self.sun_direction_o == d, -1) & (self.sun_diameter_o == a)
+                hit = jnp.any(same)
+                first = same & (jnp.cumsum(same) == 1)
+                for k in range(S0):
+                    W[1 + k] = W[1 + k] + jnp.where(first[k], rgb, 0.0)
+            else:
+                hit = jnp.zeros((), bool)
+            ok = ~hit & jnp.all(jnp.isfinite(d))
+            term = jax.lax.cond(ok, lambda: tr.patch_mean(sun_term(s, d, self.geom)), zero)
+            new = new + rgb[:, None] * term[None, :]
+            any_new = any_new | ok
+        for j in range(lighting.num_points):
+            p, rgb = lighting.point_position[j], lighting.point_intensity[j]
+            pi = to_internal_points(self.geom, p)
+            if P0:
+                same = jnp.all(self.point_position_o == p, -1)
+                hit = jnp.any(same)
+                first = same & (jnp.cumsum(same) == 1)
+                for k in range(P0):
+                    W[1 + S0 + k] = W[1 + S0 + k] + jnp.where(first[k], rgb, 0.0)
+            else:
+                hit = jnp.zeros((), bool)
+            ok = ~hit & jnp.all(jnp.isfinite(pi))
+            term = jax.lax.cond(ok, lambda: tr.patch_mean(point_term(s, pi, self.geom)), zero)
+            new = new + rgb[:, None] * term[None, :]
+            any_new = any_new | ok
+        E = combine_indirect(jnp.stack(W), self.indirect_o)
+        if lighting.num_suns + lighting.num_points == 0:
+            return E
+        return E + jax.lax.cond(any_new, lambda: tr.indirect(new), lambda: jnp.zeros((3, self.surf.size), jnp.float32))
 
 
 # plain jax.jit (the Relighter and Lighting are pytrees with their static parts marked): with

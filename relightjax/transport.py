@@ -1,0 +1,692 @@
+"""Indirect light: photo-driven multi-bounce transport (beyond the paper).
+
+The paper's ratio ``L_r = L_o I_r / I_o`` holds for any irradiance model; the paper's own model
+(sun + constant ambient) leaves out the light that surfaces bounce onto each other, which in a
+lamp-lit room is most of it. This module adds that term to both ``I_o`` and ``I_r``:
+
+    I(x) = D(x) + E(x),   E(x) = int_H B(y(x, w)) cos / pi dw,   B = rho * (D + E)   (radiosity)
+
+with ``D`` the direct irradiance of :mod:`relightjax.irradiance` (sky included), ``B`` the
+exitance of the surface ``y`` a ray from ``x`` hits and ``rho`` its diffuse reflectance.
+
+Discretisation (precomputed once per scene in :func:`build`, host side):
+
+- **Patches**: ``M`` area-balanced clusters of the mesh's surface sides (open triangles have two
+  sides, closed parts only their outside), each the Voronoi cell of a centre in a
+  (position, normal, part) embedding, so a cell never spans a crease or two parts; each patch
+  keeps its dense sub-samples (about ``patch_samples``), where its direct light is evaluated
+  every frame with the ordinary shadow rays.
+- **Form factors** ``F (M, M)``: ``patch_rays`` cosine-weighted rays per patch (Embree through
+  trimesh), each hit linked to the patch it lands in; escaped rays give the patch's sky
+  visibility. Rows sum to at most 1 (they are fractions of rays), so with ``rho < 1`` the
+  transfer is a contraction.
+- **Final gather**: ``gather_rays`` rays from a grid of pixels (stride ``gather_stride``, plus
+  extra points where a pixel has no grid neighbour on its own surface), linked to patches;
+  pixels interpolate the grid bilinearly, only from neighbours on the same plane and part.
+  The escaped share of these rays is the pixels' sky visibility (gathered bounce light and a
+  constant ambient on top would count the sky twice).
+- **Reflectance from the photo** (inverse radiosity, in the spirit of Yu et al. 1999): for the
+  surfaces the camera sees, ``rho = pi L_o / (D_o + E_o)`` consistent with the ratio itself,
+  solved as a fixed point together with the patches' exitance ``B_o`` (:func:`estimate`);
+  a patch the camera does not see takes the median of the visible patches of its part, else
+  :attr:`TransportOptions.prior_reflectance` (or a per-part value given by the scene). Values
+  at or above ``max_reflectance`` are clamped and counted.
+- **Operator**: ``T_c = (I - diag(rho_c) F)^-1 diag(rho_c)`` per channel, dense (the
+  direct-to-indirect structure of Hasan et al. 2006): a frame's indirect light is
+  ``E = G T D_patch`` - one ``M x M`` product per channel, a gather of ``gather_rays`` links
+  per grid point and a 4-tap interpolation per pixel (:meth:`Transport.indirect`).
+
+With zero reflectance (or nothing to bounce off) ``E = 0`` and the paper's ratio is recovered.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .errors import NumericalError, SceneError
+from .geometry import Geometry
+from .irradiance import Surface
+from .sampling import cosine_directions
+
+MODES = ("auto", "on", "off")
+# auto: the indirect share of the photo's light below which the mode stays off, and the drop in
+# the within-part spread of log reflectance it must bring (see docs/method.md)
+AUTO_MIN_SHARE = 0.03
+AUTO_MIN_GAIN = 0.02
+_LAMBDA = 0.5      # weight of the normal in the (position, normal, part) embedding (internal units)
+_PART_SEP = 16.0   # parts never share a patch
+
+
+@dataclasses.dataclass(frozen=True)
+class TransportOptions:
+    """Settings of the indirect-light precompute.
+
+    ``patches``: patch count (0: :func:`patch_count` from the scene); ``patch_samples``: direct
+    sub-samples per patch; ``patch_rays``: form-factor rays per patch; ``gather_stride``: pixel
+    stride of the final-gather grid (0: from the image size, about 20-40k points);
+    ``gather_rays``: rays per gather point; ``max_reflectance``: the clamp of estimated
+    reflectances (< 1, so the transfer converges); ``prior_reflectance``: hidden surfaces of a
+    part nobody sees; ``part_reflectance``: ``{part_index: (r, g, b)}`` given reflectances
+    (from scene.yaml's ``reflectance`` key); ``iterations``: fixed-point rounds of the
+    reflectance estimate; ``seed``: the Monte Carlo seed."""
+
+    patches: int = 0
+    patch_samples: int = 8
+    patch_rays: int = 256
+    gather_stride: int = 0
+    gather_rays: int = 64
+    max_reflectance: float = 0.95
+    prior_reflectance: float = 0.5
+    part_reflectance: tuple = ()
+    iterations: int = 6
+    seed: int = 0
+
+    def check(self) -> "TransportOptions":
+        if not 0.0 < self.max_reflectance < 1.0:
+            raise SceneError(f"expected 0 < max_reflectance < 1 (a reflectance of 1 or more never converges), "
+                             f"got {self.max_reflectance!r}", key="interreflection.max_reflectance")
+        for k in ("patch_samples", "patch_rays", "gather_rays", "iterations"):
+            if int(getattr(self, k)) < 1:
+                raise SceneError(f"expected a positive integer, got {getattr(self, k)!r}", key=f"interreflection.{k}")
+        for k in ("patches", "gather_stride"):
+            if int(getattr(self, k)) < 0:
+                raise SceneError(f"expected 0 (automatic) or a positive integer, got {getattr(self, k)!r}",
+                                 key=f"interreflection.{k}")
+        return self
+
+
+def patch_count(area_internal: float, pixels: int) -> int:
+    """Default patch count: 2,048 (measured against 1k/4k in docs/accuracy.md), fewer for tiny
+    images. The dense operator is 3 M^2 floats (48 MiB at 2,048)."""
+    return int(min(2048, max(256, pixels // 64)))
+
+
+def gather_stride_for(pixels: int) -> int:
+    """Grid stride giving about 20-40k final-gather points."""
+    return int(max(2, round(math.sqrt(pixels / 25_000))))
+
+
+# ---------------------------------------------------------------------------------------------
+# host-side geometry
+# ---------------------------------------------------------------------------------------------
+
+def _embed(p, n, part) -> np.ndarray:
+    return np.concatenate([np.asarray(p, np.float64), _LAMBDA * np.asarray(n, np.float64),
+                           _PART_SEP * np.asarray(part, np.float64)[:, None]], 1)
+
+
+def _sides(geom: Geometry):
+    """Surface sides: ``(tri (K,), normal (K, 3), area (K,))``: both sides of open triangles, the
+    outside of closed parts, nothing for degenerate triangles."""
+    v0, v1, v2 = (np.asarray(x, np.float64) for x in (geom.v0, geom.v1, geom.v2))
+    n = np.asarray(geom.normal, np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
+    orient = np.asarray(geom.orient)
+    ok = area > 0
+    T = np.arange(len(area))
+    closed = ok & (orient != 0)
+    open_ = ok & (orient == 0)
+    tri = np.concatenate([T[closed], T[open_], T[open_]])
+    nrm = np.concatenate([n[closed] * orient[closed, None], n[open_], -n[open_]])
+    return tri, nrm, area[tri]
+
+
+def _sample_sides(geom: Geometry, tri, nrm, area, n: int, rng) -> tuple:
+    """``n`` points stratified by area over the sides (systematic sampling along a Morton order of
+    the sides, so consecutive strata are spatially spread): ``(position, normal, tri)``."""
+    v0, v1, v2 = (np.asarray(x, np.float64) for x in (geom.v0, geom.v1, geom.v2))
+    c = (v0[tri] + v1[tri] + v2[tri]) / 3
+    q = np.clip(((c + 1.0) * 511.5).astype(np.int64), 0, 1023)
+    key = np.zeros(len(tri), np.int64)
+    for b in range(10):
+        for a in range(3):
+            key |= ((q[:, a] >> b) & 1) << (3 * b + a)
+    order = np.lexsort((np.arange(len(tri)), key))
+    cum = np.cumsum(area[order])
+    u = (np.arange(n) + rng.random()) / n * cum[-1]
+    pick = order[np.minimum(np.searchsorted(cum, u, side="right"), len(order) - 1)]
+    t = tri[pick]
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    b0, b1 = 1 - s, s * (1 - r2)
+    p = b0[:, None] * v0[t] + b1[:, None] * v1[t] + (1 - b0 - b1)[:, None] * v2[t]
+    return p, nrm[pick], t
+
+
+class _Tracer:
+    """Closest-hit rays against the internal-frame mesh (Embree through trimesh)."""
+
+    def __init__(self, geom: Geometry):
+        import trimesh
+
+        V = np.stack([np.asarray(geom.v0), np.asarray(geom.v1), np.asarray(geom.v2)], 1).reshape(-1, 3)
+        F = np.arange(len(V)).reshape(-1, 3)
+        self.mesh = trimesh.Trimesh(V.astype(np.float64), F, process=False)
+        self.normal = np.asarray(geom.normal, np.float64)
+        self.part = np.asarray(geom.part)
+        self.rays = 0
+
+    def __call__(self, O, D, chunk=1 << 20):
+        """``(tri (R,) int, -1 escaped; location (R, 3))``."""
+        R = len(O)
+        tri = np.full(R, -1, np.int64)
+        loc = np.zeros((R, 3))
+        for s in range(0, R, chunk):
+            e = min(R, s + chunk)
+            it, ir, lo = self.mesh.ray.intersects_id(O[s:e], D[s:e], multiple_hits=False, return_locations=True)
+            tri[s + ir] = it
+            loc[s + ir] = lo
+        self.rays += R
+        return tri, loc
+
+
+def _offset(p, n):
+    mag = np.max(np.abs(p), axis=1, keepdims=True)
+    return p + (2e-5 + 64 * np.finfo(np.float32).eps * mag) * n
+
+
+@dataclasses.dataclass
+class Layout:
+    """Host-side result of :func:`build_layout` (geometry only; no lighting, no photo).
+
+    Patches ``M``: ``centre (M, 3)``, ``normal (M, 3)``, ``part (M,)``, ``area (M,)`` internal
+    units; ``F (M, M)`` float32 form factors (row: receiver); ``sky (M,)`` patch sky
+    visibility; sub-samples ``S``: ``sample_pos/nrm (S, 3)``, ``sample_tri (S,)``,
+    ``sample_patch (S,)``. Final gather ``Ng``: ``links (Ng, K)`` patch index per ray (``M`` for
+    escaped), ``gather_sky (Ng,)``; pixels ``N``: ``up_idx (N, 4)``, ``up_w (N, 4)``,
+    ``pixel_patch (N,)`` (-1 background), ``pixel_sky (N,)``."""
+
+    centre: np.ndarray
+    normal: np.ndarray
+    part: np.ndarray
+    area: np.ndarray
+    F: np.ndarray
+    sky: np.ndarray
+    sample_pos: np.ndarray
+    sample_nrm: np.ndarray
+    sample_tri: np.ndarray
+    sample_patch: np.ndarray
+    links: np.ndarray
+    gather_sky: np.ndarray
+    gather_pixel: np.ndarray
+    up_idx: np.ndarray
+    up_w: np.ndarray
+    pixel_patch: np.ndarray
+    pixel_sky: np.ndarray
+    stride: int
+    timings: dict
+
+    @property
+    def num_patches(self) -> int:
+        return int(len(self.area))
+
+
+def _hits_to_patches(tree, tracer, tri, loc, D, M) -> np.ndarray:
+    hit = tri >= 0
+    out = np.full(len(tri), M, np.int64)
+    if hit.any():
+        n = tracer.normal[tri[hit]]
+        n = n * np.where(np.sum(n * D[hit], 1) < 0, 1.0, -1.0)[:, None]  # the side facing the ray
+        _, k = tree.query(_embed(loc[hit], n, tracer.part[tri[hit]]))
+        out[hit] = k
+    return out
+
+
+def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = TransportOptions()) -> Layout:
+    """Patches, form factors, final-gather links and pixel interpolation for a G-buffer of a
+    camera with focal length ``fx`` (pixels)."""
+    from scipy.spatial import cKDTree
+
+    o = options.check()
+    tm = {}
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(o.seed)
+    H, W = gb.shape
+    tri_s, nrm_s, area_s = _sides(geom)
+    if len(tri_s) == 0:
+        raise SceneError("the mesh has no triangle of non-zero area, which indirect light needs", key="mesh")
+    M0 = int(o.patches) or patch_count(float(area_s.sum()), H * W)
+    cp, cn, ct = _sample_sides(geom, tri_s, nrm_s, area_s, M0, rng)
+    part_t = np.asarray(geom.part)
+    S = M0 * int(o.patch_samples)
+    sp, sn, st = _sample_sides(geom, tri_s, nrm_s, area_s, S, rng)
+    tree = cKDTree(_embed(cp, cn, part_t[ct]))
+    _, a = tree.query(_embed(sp, sn, part_t[st]))
+    keep = np.bincount(a, minlength=M0) > 0  # a centre with no sample is dropped, its cell merged
+    cp, cn, ct = cp[keep], cn[keep], ct[keep]
+    M = len(cp)
+    tree = cKDTree(_embed(cp, cn, part_t[ct]))
+    _, a = tree.query(_embed(sp, sn, part_t[st]))
+    count = np.bincount(a, minlength=M).astype(np.float64)
+    area = count / S * float(area_s.sum())
+    tm["patches_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    tracer = _Tracer(geom)
+    r = max(1, int(math.ceil(o.patch_rays / o.patch_samples)))
+    r = int(round(math.sqrt(r))) ** 2 or 1
+    Dd = cosine_directions(sn, r, o.seed + 1).reshape(-1, 3)
+    Od = np.repeat(_offset(sp, sn), r, 0)
+    htri, hloc = tracer(Od, Dd)
+    to = _hits_to_patches(tree, tracer, htri, hloc, Dd, M)
+    src = np.repeat(a, r)
+    rays_per_patch = count * r
+    F = np.zeros((M, M + 1), np.float64)
+    np.add.at(F, (src, to), 1.0)
+    F /= np.maximum(rays_per_patch, 1)[:, None]
+    sky = F[:, M].copy()
+    F = F[:, :M].astype(np.float32)
+    tm["form_factors_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    s = int(o.gather_stride) or gather_stride_for(H * W)
+    valid = np.asarray(gb.valid)
+    P = np.asarray(gb.position_internal, np.float64).reshape(-1, 3)
+    Nn = np.asarray(gb.normal, np.float64).reshape(-1, 3)
+    part_px = np.asarray(gb.part).reshape(-1)
+    depth = np.asarray(gb.depth, np.float64).reshape(-1)
+    grid = np.zeros((H, W), bool)
+    grid[::s, ::s] = True
+    g_pix = np.nonzero((grid & valid).reshape(-1))[0]
+    up_idx, up_w, lookup = _interpolation(H, W, s, g_pix, valid, P, Nn, part_px, depth, geom, fx)
+    missing = valid.reshape(-1) & (up_w.sum(1) <= 0)
+    if missing.any():  # thin or small surfaces the grid missed: gather points of their own
+        extra_grid = np.zeros((H, W), bool)
+        h = max(1, s // 2)
+        extra_grid[::h, ::h] = True
+        m2 = missing.reshape(H, W)
+        extra = np.nonzero((m2 & extra_grid).reshape(-1))[0]
+        if extra.size == 0:
+            extra = np.nonzero(missing)[0][:1]
+        g_pix = np.concatenate([g_pix, extra])
+        up_idx, up_w, lookup = _interpolation(H, W, s, g_pix, valid, P, Nn, part_px, depth, geom, fx)
+        still = valid.reshape(-1) & (up_w.sum(1) <= 0)
+        if still.any():  # nearest gather point on the same part and side
+            gt = cKDTree(_embed(P[g_pix], Nn[g_pix], part_px[g_pix]))
+            _, k = gt.query(_embed(P[still], Nn[still], part_px[still]))
+            up_idx[still] = 0
+            up_w[still] = 0
+            up_idx[still, 0] = k
+            up_w[still, 0] = 1.0
+    K = int(round(math.sqrt(o.gather_rays))) ** 2
+    Dg = cosine_directions(Nn[g_pix], K, o.seed + 2).reshape(-1, 3)
+    Og = np.repeat(_offset(P[g_pix], Nn[g_pix]), K, 0)
+    gtri, gloc = tracer(Og, Dg)
+    links = _hits_to_patches(tree, tracer, gtri, gloc, Dg, M).reshape(-1, K)
+    gather_sky = np.mean(links == M, 1)
+    tm["final_gather_s"] = time.perf_counter() - t0
+    tm["rays"] = tracer.rays
+
+    _, pp = tree.query(_embed(P[valid.reshape(-1)], Nn[valid.reshape(-1)], part_px[valid.reshape(-1)]))
+    pixel_patch = np.full(H * W, -1, np.int64)
+    pixel_patch[valid.reshape(-1)] = pp
+    pixel_sky = np.where(valid.reshape(-1), np.sum(up_w * gather_sky[up_idx], 1), 0.0)
+    return Layout(centre=cp, normal=cn, part=part_t[ct], area=area, F=F, sky=sky, sample_pos=sp, sample_nrm=sn,
+                  sample_tri=st, sample_patch=a, links=links.astype(np.int32), gather_sky=gather_sky,
+                  gather_pixel=g_pix, up_idx=up_idx.astype(np.int32), up_w=up_w.astype(np.float32),
+                  pixel_patch=pixel_patch, pixel_sky=pixel_sky.astype(np.float32), stride=s, timings=tm)
+
+
+def _interpolation(H, W, s, g_pix, valid, P, Nn, part, depth, geom, fx):
+    """Bilinear weights of each pixel on the gather grid (4 taps), zero for a tap on another
+    part, another plane or background; rows renormalised. Extra gather points (off the grid) are
+    used by the pixels that are themselves extra points."""
+    lookup = np.full(H * W, -1, np.int64)
+    lookup[g_pix] = np.arange(len(g_pix))
+    v, u = np.divmod(np.arange(H * W), W)
+    gv0, gu0 = (v // s) * s, (u // s) * s
+    fv, fu = (v - gv0) / s, (u - gu0) / s
+    idx = np.zeros((H * W, 4), np.int64)
+    w = np.zeros((H * W, 4))
+    # a tap is on the pixel's surface when it is on its part, its normal agrees and it lies on
+    # its plane to within 1.5 grid steps of the pixel footprint (in internal units)
+    foot = depth / max(float(fx), 1e-9)  # world units per pixel
+    for j, (dv, du) in enumerate(((0, 0), (0, s), (s, 0), (s, s))):
+        cv, cu = gv0 + dv, gu0 + du
+        inside = (cv < H) & (cu < W)
+        c = np.where(inside, np.minimum(cv, H - 1) * W + np.minimum(cu, W - 1), 0)
+        k = np.where(inside, lookup[c], -1)
+        ok = (k >= 0)
+        ok &= part[c] == part
+        ok &= np.sum(Nn[c] * Nn, 1) > 0.9
+        dist = np.abs(np.sum(Nn * (P[c] - P), 1)) * geom.scale
+        ok &= dist <= 1.5 * s * foot + 1e-9
+        wy = fv if dv else 1 - fv
+        wx = fu if du else 1 - fu
+        w[:, j] = np.where(ok, wy * wx + 1e-6, 0.0)
+        idx[:, j] = np.where(ok, k, 0)
+    own = lookup >= 0  # a gather point's own pixel reads itself
+    idx[own] = 0
+    w[own] = 0
+    idx[own, 0] = lookup[own]
+    w[own, 0] = 1.0
+    w[~valid.reshape(-1)] = 0
+    tot = w.sum(1, keepdims=True)
+    w = np.where(tot > 0, w / np.where(tot > 0, tot, 1), 0.0)
+    return idx, w, lookup
+
+
+# ---------------------------------------------------------------------------------------------
+# per-frame operator (device side)
+# ---------------------------------------------------------------------------------------------
+
+class Transport(eqx.Module):
+    """What a frame needs for indirect light. ``M`` patches, ``S`` patch sub-samples, ``Ng``
+    gather points of ``K`` rays, ``N`` pixels.
+
+    ``samples``: the sub-samples as a shadow-ray :class:`~relightjax.irradiance.Surface`;
+    ``sample_patch (S,)``; ``inv_count (M,)``; ``sky (M,)`` patch sky visibility;
+    ``op (3, M, M)`` the multi-bounce operator ``(I - rho F)^-1 rho`` per channel;
+    ``links (Ng, K)`` (``M``: escaped); ``up_idx (4, N)``, ``up_w (4, N)`` pixel interpolation;
+    ``reflectance (3, M)`` the patches' estimated reflectance."""
+
+    samples: Surface
+    sample_patch: Int[Array, " S"]
+    inv_count: Float[Array, " M"]
+    sky: Float[Array, " M"]
+    op: Float[Array, "3 M M"]
+    links: Int[Array, "Ng K"]
+    up_idx: Int[Array, "4 N"]
+    up_w: Float[Array, "4 N"]
+    reflectance: Float[Array, "3 M"]
+
+    @property
+    def num_patches(self) -> int:
+        return int(self.sky.shape[0])
+
+    def patch_mean(self, per_sample: Float[Array, " S"]) -> Float[Array, " M"]:
+        """Mean of a sub-sample quantity over each patch."""
+        return jax.ops.segment_sum(per_sample, self.sample_patch, num_segments=self.num_patches) * self.inv_count
+
+    def exitance(self, direct: Float[Array, "3 M"]) -> Float[Array, "3 M"]:
+        """Multi-bounce exitance ``B = (I - rho F)^-1 rho D`` of the patches."""
+        return jnp.einsum("cij,cj->ci", self.op, direct)
+
+    def gather(self, B: Float[Array, "3 M"]) -> Float[Array, "3 N"]:
+        """Indirect irradiance at the pixels from patch exitance ``B``: the mean exitance that
+        each gather point's rays hit, interpolated to the pixels."""
+        Bz = jnp.concatenate([B, jnp.zeros((3, 1), B.dtype)], 1)
+        Eg = jnp.mean(Bz[:, self.links], axis=2)  # (3, Ng)
+        out = self.up_w[0] * Eg[:, self.up_idx[0]]
+        for j in range(1, 4):
+            out = out + self.up_w[j] * Eg[:, self.up_idx[j]]
+        return out
+
+    def indirect(self, direct: Float[Array, "3 M"]) -> Float[Array, "3 N"]:
+        """Indirect irradiance at the pixels for direct irradiance ``(3, M)`` at the patches."""
+        return self.gather(self.exitance(direct))
+
+
+def sample_unit_terms(samples: Surface, sample_patch, inv_count, sky, geom: Geometry, lighting, sun_samples: int,
+                      seed: int, shadows: bool = True) -> np.ndarray:
+    """Unit direct terms of every light of ``lighting`` at the patches, in the Relighter's order
+    (ambient = the patch's sky visibility, then suns with their discs as the bake samples them,
+    then point lights): ``(1 + S0 + P0, M)`` numpy."""
+    from .bake import bake_surface
+    from .bake import BakeOptions
+
+    o = BakeOptions(sun_samples=sun_samples, sky_samples=0, seed=seed, shadows=shadows)
+    _, _, st, pt = bake_surface(samples, geom, lighting, o)
+    M = int(np.asarray(sky).shape[0])
+    seg = lambda x: np.asarray(jax.ops.segment_sum(x, sample_patch, num_segments=M)) * np.asarray(inv_count)
+    rows = [np.asarray(sky)] + [seg(st[i]) for i in range(st.shape[0])] + [seg(pt[j]) for j in range(pt.shape[0])]
+    return np.stack(rows).astype(np.float64)
+
+
+# ---------------------------------------------------------------------------------------------
+# reflectance from the photo (host side, float64)
+# ---------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Estimate:
+    """Result of :func:`estimate`: ``reflectance (M, 3)``, ``exitance (M, 3)`` under the
+    original lighting, the counts of clamped and hidden patches, the fixed point's residual and
+    the auto-mode evidence (``indirect_share``, ``spread_off``, ``spread_on``)."""
+
+    reflectance: np.ndarray
+    exitance: np.ndarray
+    clamped: int
+    hidden: int
+    visible: int
+    residual: float
+    indirect_share: float
+    spread_off: float
+    spread_on: float
+    iterations: int
+
+
+def _gather_np(lay: Layout, B: np.ndarray) -> np.ndarray:
+    Bz = np.concatenate([B, np.zeros((1, B.shape[1]))], 0)
+    Eg = Bz[lay.links].mean(1)
+    return np.einsum("nk,nkc->nc", lay.up_w, Eg[lay.up_idx])
+
+
+def _solve_exitance(rho, F, D, B0=None, tol=1e-7, max_iter=2000):
+    """Fixed point ``B = rho (D + F B)`` by Jacobi iteration (a contraction: rows of F sum to at
+    most 1 and rho < 1). Raises :class:`NumericalError` if it does not converge."""
+    B = rho * D if B0 is None else B0
+    scale = max(float(np.max(np.abs(rho * D))), 1e-30)
+    for it in range(max_iter):
+        Bn = rho * (D + F @ B)
+        err = float(np.max(np.abs(Bn - B))) / scale
+        B = Bn
+        if not np.isfinite(err):
+            break
+        if err < tol:
+            return B, err
+    raise NumericalError(f"the indirect-light transfer did not converge (relative change {err:.3g} after "
+                         f"{max_iter} sweeps): reflectances too close to 1?")
+
+
+def _spread(L, I, reliable, part) -> float:
+    """Within-part spread of the log reflectance ``log(pi L / I)``: the median absolute deviation
+    of each part, weighted by its pixels (textures add to both modes alike; a wrong transport
+    model adds a lit/shadowed split)."""
+    ok = reliable & np.all(I > 0, 1) & np.all(L > 0, 1)
+    if not ok.any():
+        return 0.0
+    r = np.log(np.mean(L[ok], 1) / np.mean(I[ok], 1))
+    p = part[ok]
+    tot, n = 0.0, 0
+    for q in np.unique(p):
+        x = r[p == q]
+        if x.size < 16:
+            continue
+        tot += float(np.median(np.abs(x - np.median(x)))) * x.size
+        n += x.size
+    return tot / n if n else 0.0
+
+
+def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, options: TransportOptions) -> Estimate:
+    """Patch reflectances consistent with the photo (inverse radiosity).
+
+    ``photo (N, 3)`` linear, ``reliable (N,)``, ``direct_px (N, 3)`` and ``direct_patch (M, 3)``
+    the direct irradiance (sky included) under the original lighting, ``part_px (N,)``.
+    Fixed point over: pixel reflectance ``pi L / (D + E)`` with ``E`` gathered from the current
+    exitance; patch reflectance the ratio of sums of its pixels (so dark pixels weigh little);
+    hidden patches from their part's visible patches (median), else the given or prior value;
+    exitance ``B = rho (D + F B)``.
+    """
+    o = options
+    L = np.asarray(photo, np.float64)
+    Dp = np.asarray(direct_px, np.float64)
+    Dm = np.asarray(direct_patch, np.float64)
+    M = lay.num_patches
+    F = lay.F.astype(np.float64)
+    pp = lay.pixel_patch
+    sel = reliable & (pp >= 0)
+    given = {int(k): np.asarray(v, np.float64) for k, v in dict(o.part_reflectance).items()}
+    prior = np.full(3, o.prior_reflectance, np.float64)
+    rho = np.tile(prior, (M, 1))
+    for k, v in given.items():
+        rho[lay.part == k] = v
+    B, _ = _solve_exitance(rho, F, Dm)
+    num = np.zeros((M, 3))
+    den = np.zeros((M, 3))
+    clamped = 0
+    vis = np.zeros(M, bool)
+    for it in range(o.iterations):
+        E = _gather_np(lay, B)
+        I = Dp + E
+        num[:] = 0
+        den[:] = 0
+        for c in range(3):
+            num[:, c] = np.bincount(pp[sel], np.pi * L[sel, c], minlength=M)
+            den[:, c] = np.bincount(pp[sel], I[sel, c], minlength=M)
+        cnt = np.bincount(pp[sel], minlength=M)
+        vis = (cnt >= 2) & np.all(den > 0, 1)
+        new = np.tile(prior, (M, 1))
+        new[vis] = num[vis] / den[vis]
+        for q in np.unique(lay.part):
+            inpart = lay.part == q
+            if int(q) in given:
+                new[inpart & ~vis] = given[int(q)]
+            elif (inpart & vis).any():
+                new[inpart & ~vis] = np.median(new[inpart & vis], 0)
+        over = new > o.max_reflectance
+        clamped = int(np.any(over, 1).sum())
+        new = np.clip(new, 0.0, o.max_reflectance)
+        rho = new
+        B, _ = _solve_exitance(rho, F, Dm, B0=B)
+    E = _gather_np(lay, B)
+    res = float(np.max(np.abs(B - rho * (Dm + F @ B)))) / max(float(np.max(np.abs(B))), 1e-30)
+    luma = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])
+    v = pp >= 0
+    share = float(np.sum(luma(E[v])) / max(np.sum(luma(Dp[v] + E[v])), 1e-30))
+    return Estimate(reflectance=rho, exitance=B, clamped=clamped, hidden=int(M - vis.sum()), visible=int(vis.sum()),
+                    residual=res, indirect_share=share, spread_off=_spread(L, Dp, reliable, part_px),
+                    spread_on=_spread(L, Dp + E, reliable, part_px), iterations=o.iterations)
+
+
+def operator(rho: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``(3, M, M)`` float32 ``(I - diag(rho_c) F)^-1 diag(rho_c)``."""
+    M = F.shape[0]
+    out = np.empty((3, M, M), np.float32)
+    I = np.eye(M, dtype=np.float64)
+    for c in range(3):
+        A = I - rho[:, c, None] * F.astype(np.float64)
+        inv = np.linalg.inv(A)
+        if not np.all(np.isfinite(inv)):
+            raise NumericalError("the indirect-light operator is not finite (singular transfer)")
+        out[c] = (inv * rho[None, :, c]).astype(np.float32)
+    return out
+
+
+def device_transport(lay: Layout, rho: np.ndarray) -> Transport:
+    """The per-frame :class:`Transport` for a layout and patch reflectances ``(M, 3)``."""
+    M = lay.num_patches
+    cnt = np.bincount(lay.sample_patch, minlength=M).astype(np.float32)
+    samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
+    return Transport(samples=samples, sample_patch=jnp.asarray(lay.sample_patch, jnp.int32),
+                     inv_count=jnp.asarray(1.0 / np.maximum(cnt, 1.0)), sky=jnp.asarray(lay.sky, jnp.float32),
+                     op=jnp.asarray(operator(rho, lay.F)), links=jnp.asarray(lay.links, jnp.int32),
+                     up_idx=jnp.asarray(lay.up_idx.T), up_w=jnp.asarray(lay.up_w.T),
+                     reflectance=jnp.asarray(rho.T, jnp.float32))
+
+
+# ---------------------------------------------------------------------------------------------
+# the whole precompute
+# ---------------------------------------------------------------------------------------------
+
+class Indirect(eqx.Module):
+    """The indirect part of a bake: the frame's :class:`Transport` and the unit indirect
+    irradiance of every original light at the pixels, ``terms (1 + S0 + P0, 3, N)`` (ambient,
+    suns, points: the light's RGB multiplies them), so lights that did not move cost a
+    multiply-add. ``info``: the precompute's figures (patches, rays, timings, clamped
+    reflectances, indirect share, auto evidence)."""
+
+    transport: Transport
+    terms: Float[Array, "L 3 N"]
+    info: dict = eqx.field(static=True)
+
+
+def light_weights(lighting) -> np.ndarray:
+    """``(1 + S + P, 3)`` RGB of each light in the order of :attr:`Indirect.terms`."""
+    rows = [np.asarray(lighting.ambient)] + [np.asarray(lighting.sun_irradiance[i]) for i in range(lighting.num_suns)]
+    rows += [np.asarray(lighting.point_intensity[j]) for j in range(lighting.num_points)]
+    return np.stack(rows).astype(np.float32)
+
+
+def combine_indirect(weights: Float[Array, "L 3"], terms: Float[Array, "L 3 N"]) -> Float[Array, "3 N"]:
+    out = weights[0][:, None] * terms[0]
+    for l in range(1, terms.shape[0]):  # few lights: unrolled, fused into one pass
+        out = out + weights[l][:, None] * terms[l]
+    return out
+
+
+_combine_indirect = jax.jit(combine_indirect)
+_indirect = eqx.filter_jit(lambda tr, d: tr.indirect(d))
+
+
+def decide(est: Estimate) -> bool:
+    """The ``auto`` rule: on when indirect light is a share of the photo's light that matters
+    (>= :data:`AUTO_MIN_SHARE`) and the transport explains the photo better than the paper's
+    model: the within-part spread of the estimated log reflectance drops by at least
+    :data:`AUTO_MIN_GAIN` (lit and shadowed pixels of a part agree once the bounce light is
+    counted; in a world where nothing bounces, they agree without it)."""
+    return est.indirect_share >= AUTO_MIN_SHARE and (est.spread_off - est.spread_on) >= AUTO_MIN_GAIN
+
+
+PROBE = TransportOptions(patches=256, patch_samples=4, patch_rays=64, gather_rays=16)
+
+
+def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_terms_px,
+          bake_options, options: TransportOptions = TransportOptions(), clip_level=None, photo_invalid=None,
+          layout: Layout | None = None):
+    """Precompute indirect light for the photo's pixels. ``photo (H, W, 3)`` linear;
+    ``sun_terms_px (S0, N)``, ``point_terms_px (P0, N)`` the bake's unit direct terms.
+    Returns ``(Indirect, pixel_sky (N,), Estimate)``; the bake's sky is replaced by
+    ``pixel_sky`` (the escaped share of the gather rays)."""
+    t_all = time.perf_counter()
+    lay = build_layout(gb, geom, fx, options) if layout is None else layout
+    H, W = gb.shape
+    N = H * W
+    L = np.asarray(photo, np.float64).reshape(N, 3)
+    valid = np.asarray(gb.valid).reshape(-1)
+    ok = valid & np.all(np.isfinite(L), 1)
+    if photo_invalid is not None:
+        ok &= ~np.asarray(photo_invalid, bool).reshape(-1)
+    if clip_level is not None:
+        ok &= ~np.any(L >= clip_level, 1)
+    L = np.where(np.isfinite(L), L, 0.0)
+    t0 = time.perf_counter()
+    samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
+    if geom.num_triangles >= 256:
+        samples = samples.with_index(geom)
+    cnt = np.bincount(lay.sample_patch, minlength=lay.num_patches).astype(np.float32)
+    inv = 1.0 / np.maximum(cnt, 1.0)
+    units_patch = sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), inv, lay.sky, geom, lighting,
+                                    bake_options.sun_samples, bake_options.seed, bake_options.shadows)
+    w = light_weights(lighting).astype(np.float64)
+    units_px = np.concatenate([lay.pixel_sky[None].astype(np.float64), np.asarray(sun_terms_px, np.float64),
+                               np.asarray(point_terms_px, np.float64)])
+    Dp = np.einsum("lc,ln->nc", w, units_px)
+    Dm = np.einsum("lc,lm->mc", w, units_patch)
+    t_direct = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    est = estimate(lay, L, ok, Dp, Dm, np.asarray(gb.part).reshape(-1), options)
+    t_est = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    tr = device_transport(lay, est.reflectance)
+    tr = Transport(samples=samples, sample_patch=tr.sample_patch, inv_count=tr.inv_count, sky=tr.sky, op=tr.op,
+                   links=tr.links, up_idx=tr.up_idx, up_w=tr.up_w, reflectance=tr.reflectance)
+    t_op = time.perf_counter() - t0
+    terms = jnp.stack([_indirect(tr, jnp.asarray(np.broadcast_to(u, (3, len(u))), jnp.float32)) for u in units_patch])
+    if not bool(jnp.all(jnp.isfinite(terms))):
+        raise NumericalError("indirect light came out non-finite")
+    info = {"patches": lay.num_patches, "samples": int(len(lay.sample_patch)), "gather_points": int(len(lay.links)),
+            "gather_rays": int(lay.links.shape[1]), "gather_stride": lay.stride, "rays": int(lay.timings["rays"]),
+            "clamped_reflectances": est.clamped, "hidden_patches": est.hidden, "visible_patches": est.visible,
+            "fixed_point_residual": est.residual, "indirect_share": est.indirect_share,
+            "spread_off": est.spread_off, "spread_on": est.spread_on,
+            "timings": dict(lay.timings, direct_s=t_direct, estimate_s=t_est, operator_s=t_op,
+                            total_s=time.perf_counter() - t_all)}
+    return Indirect(transport=tr, terms=terms, info=info), lay.pixel_sky, est
