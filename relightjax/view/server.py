@@ -80,6 +80,10 @@ class ViewServer:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             self.sock.bind((host, port))
+            self.sock.listen(128)  # connections wait in the backlog until uvicorn accepts them
+        except (socket.gaierror, UnicodeError):
+            self.sock.close()
+            raise SceneError(f"cannot resolve the address {host!r}", key="--host") from None
         except OSError as e:
             self.sock.close()
             raise SceneError(f"cannot listen on {host}:{port} ({e.strerror or e})", key="--port") from None
@@ -199,6 +203,8 @@ class ViewServer:
         self._server = self._uvicorn()
         try:
             self._server.run(sockets=[self.sock])
+        except KeyboardInterrupt:  # uvicorn re-raises the Ctrl-C it handled after shutting down
+            pass
         finally:
             self.session.close()
             self.sock.close()

@@ -33,10 +33,10 @@ class Viewer(anywidget.AnyWidget):
     def __init__(self, prepared, lighting=None, save_dir=None, **session_kwargs):
         super().__init__()
         self.session = ViewSession(prepared, lighting=lighting, save_dir=save_dir, **session_kwargs)
-        self._sender = self._send  # one bound method, so the session can tell it is still attached
+        self._sender = self._send_to_page  # one bound method, so the session can tell it is still attached
         self.on_msg(self._on_msg)
 
-    def _send(self, header: dict, payload: bytes | None) -> None:
+    def _send_to_page(self, header: dict, payload: bytes | None) -> None:
         self.send(header, buffers=[payload] if payload is not None else None)
 
     def _on_msg(self, _widget, content, _buffers) -> None:
@@ -46,5 +46,6 @@ class Viewer(anywidget.AnyWidget):
             self.session.receive(content)
 
     def close(self) -> None:
-        self.session.close()
+        if getattr(self, "session", None) is not None:
+            self.session.close()
         super().close()
