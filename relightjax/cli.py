@@ -176,6 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .bench import add_parser as _add_bench_parser
 
     _add_bench_parser(sub)
+    from .capture.cli import add_parsers as _add_capture_parsers
+
+    _add_capture_parsers(sub)
     from .view.server import add_parser as _add_view_parser
 
     _add_view_parser(sub)

@@ -263,6 +263,8 @@ def charuco_courtyard(width: int = 1024, height: int = 768, squares=(5, 4), squa
 
     Returns ``(SceneDescription, markers)``: ``markers`` is the MARKERS.yaml mapping
     (SCENE_FORMAT.md, "Camera calibration inputs") that declares where they are."""
+    import dataclasses
+
     import cv2
 
     desc = courtyard(width, height, overcast=False)
@@ -296,5 +298,12 @@ def charuco_courtyard(width: int = 1024, height: int = 768, squares=(5, 4), squa
             markers["markers"].append({"id": int(mid), "corners": corners[:, :3].tolist()})
     if not markers["markers"]:
         del markers["markers"]
-    desc = rm.SceneDescription(parts, desc.camera, desc.original, desc.targets, desc.calibration)
+    # principal point at the image centre: the model a focal-only estimate assumes
+    cam = dataclasses.replace(desc.camera, principal_offset=(0.0, 0.0))
+    desc = rm.SceneDescription(parts, cam, desc.original, desc.targets, desc.calibration)
     return desc, markers
+
+
+from .indirect_scenes import INDIRECT_FAMILIES  # noqa: E402 - registered after the base families
+
+FAMILIES.update(INDIRECT_FAMILIES)
