@@ -143,6 +143,7 @@ export function createViewer(el, transport) {
     transport.send({ type: "params", seq, params: toParams() });
   }
   api.input = changed; // for scripted input (benchmarks)
+  api.busy = () => outstanding !== null || dirty; // params sent or pending whose frame is not painted
 
   // -- receiving ---------------------------------------------------------------------------------
   function onMessage(msg, bytes) {
