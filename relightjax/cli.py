@@ -84,9 +84,16 @@ def cmd_relight(args) -> int:
         original = scene.lighting
     else:
         original, _ = _estimate(scene, args.original)
-    prep = prepare(scene, original=original, options=options)
+    prep = prepare(scene, original=original, options=options, interreflection=args.interreflection)
     relit, aux = prep.relighter(target, return_aux=True)
     _write_images([(args.output, relit)] + ([(args.ratio, aux["ratio"])] if args.ratio else []))
+    ir = prep.interreflection
+    if args.interreflection != "off":
+        share = ir.get("indirect_share", ir.get("probe", {}).get("indirect_share"))
+        print(f"interreflection {'on' if ir['on'] else 'off'} ({args.interreflection}"
+              + (f", indirect share {share:.2f}" if share is not None else "")
+              + (f", {ir['clamped_reflectances']} reflectances clamped" if ir.get("clamped_reflectances") else "")
+              + ")")
     print(f"wrote {args.output}")
     return 0
 
@@ -131,7 +138,7 @@ def cmd_fit(args) -> int:
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
-    run_demo(args.output, options=_bake_options(args), frames=args.frames)
+    run_demo(args.output, options=_bake_options(args), frames=args.frames, interreflection=args.interreflection)
     return 0
 
 
@@ -142,6 +149,10 @@ def _add_bake_args(p):
                    help="sky directions for sky occlusion of the ambient term (default 0: the paper's "
                         "constant ambient, which measured better on interreflecting scenes: docs/validation.md)")
     p.add_argument("--seed", type=int, default=0, help="Monte Carlo seed of the bake")
+    p.add_argument("--interreflection", choices=("auto", "on", "off"), default="auto",
+                   help="multi-bounce indirect light in I_o and I_r: 'auto' (default: on where a probe of "
+                        "the photo finds indirect light that matters, docs/method.md), 'on', or 'off' "
+                        "(the paper's direct model)")
 
 
 def build_parser() -> argparse.ArgumentParser:

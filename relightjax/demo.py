@@ -36,7 +36,8 @@ def time_frames(fn, n: int) -> float:
     return float(np.median(ts) * 1e3)
 
 
-def run_demo(outdir: str, options: BakeOptions = BakeOptions(), frames: int = 20, scene_path: str | None = None) -> dict:
+def run_demo(outdir: str, options: BakeOptions = BakeOptions(), frames: int = 20, scene_path: str | None = None,
+             interreflection: str = "auto") -> dict:
     """Relight the bundled scene under each of its target lightings; write images and figures.
 
     Writes into ``outdir``: ``relit_NAME.exr`` (linear) and ``.png`` (sRGB) per target,
@@ -51,16 +52,18 @@ def run_demo(outdir: str, options: BakeOptions = BakeOptions(), frames: int = 20
     os.makedirs(outdir, exist_ok=True)
     scene = load_scene(scene_path)
     t0 = time.perf_counter()
-    prep = prepare(scene, options=options)
+    prep = prepare(scene, options=options, interreflection=interreflection)
     jax.block_until_ready(prep.relighter.albedo)
     bake_s = time.perf_counter() - t0
     H, W = prep.gbuffer.shape
+    ir = prep.interreflection
     summary = {"scene": scene_path, "width": W, "height": H, "triangles": int(scene.mesh.num_triangles),
                "bake_s": bake_s, "sun_samples": options.sun_samples, "sky_samples": options.sky_samples,
-               "targets": {}}
+               "interreflection": {k: v for k, v in ir.items()}, "targets": {}}
     write_image(os.path.join(outdir, "photo.png"), scene.photo)
     valid = np.asarray(prep.gbuffer.valid)
-    print(f"bundled scene: {W}x{H}, {scene.mesh.num_triangles} triangles; bake {bake_s:.2f} s")
+    print(f"bundled scene: {W}x{H}, {scene.mesh.num_triangles} triangles; bake {bake_s:.2f} s; "
+          f"interreflection {'on' if ir.get('on') else 'off'} ({interreflection})")
     for tpath in targets:
         name = os.path.splitext(os.path.basename(tpath))[0]
         lighting = load_lighting(tpath)

@@ -92,7 +92,7 @@ def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = No
 
 
 def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions = BakeOptions(),
-            interreflection: str = "off", transport_options: TransportOptions | None = None) -> Prepared:
+            interreflection: str = "auto", transport_options: TransportOptions | None = None) -> Prepared:
     """Rasterise the scene's camera, bake ``I_o`` under ``original`` (default: the scene's own
     ``lighting``) and build the :class:`Relighter`.
 
@@ -122,10 +122,10 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
         direct = bake(gb, geom, lo, options, surf=surf)  # the unit terms, once (the sky is replaced)
         if not on:
             probe = dataclasses.replace(transport.PROBE, part_reflectance=topts.part_reflectance, seed=topts.seed)
-            _, est = _bake_indirect(scene, gb, geom, direct, lo, options, probe)
+            _, est = _bake_indirect(scene, gb, geom, direct, lo, options, probe, estimate_only=True)
             on = transport.decide(est)
-            info["probe"] = {"indirect_share": est.indirect_share, "spread_off": est.spread_off,
-                             "spread_on": est.spread_on, "seconds": time.perf_counter() - t0}
+            info["probe"] = {"indirect_share": est.indirect_share, "bounce_slope": est.bounce_slope,
+                             "seconds": time.perf_counter() - t0}
         if on:
             baked, est = _bake_indirect(scene, gb, geom, direct, lo, options, topts)
             info.update(baked.indirect.info)
@@ -145,12 +145,13 @@ def transport_options_of(scene: Scene) -> TransportOptions:
     return TransportOptions(part_reflectance=pairs)
 
 
-def _bake_indirect(scene, gb, geom, direct0: Bake, lo, options, topts):
+def _bake_indirect(scene, gb, geom, direct0: Bake, lo, options, topts, estimate_only=False):
     lay = transport.build_layout(gb, geom, float(scene.camera.K[0, 0]), topts)
     direct = with_sky(direct0, lay.pixel_sky, np.asarray(gb.valid))
     H, W = gb.shape
     ind, _, est = transport.build(gb, geom, float(scene.camera.K[0, 0]), scene.photo, lo,
                                   np.asarray(direct.sun_terms).reshape(lo.num_suns, H * W),
                                   np.asarray(direct.point_terms).reshape(lo.num_points, H * W), options, topts,
-                                  clip_level=clip_level_of(scene), photo_invalid=scene.photo_invalid, layout=lay)
-    return with_indirect(direct, ind), est
+                                  clip_level=clip_level_of(scene), photo_invalid=scene.photo_invalid, layout=lay,
+                                  estimate_only=estimate_only)
+    return (None if ind is None else with_indirect(direct, ind)), est

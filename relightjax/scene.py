@@ -32,7 +32,7 @@ from .mesh import Mesh, load_mesh
 __all__ = ["Calibration", "Scene", "load_scene", "load_lighting", "parse_lighting", "save_lighting",
            "lighting_to_yaml_dict"]
 
-_TOP_KEYS = ("mesh", "image", "image_colorspace", "camera", "lighting", "calibration")
+_TOP_KEYS = ("mesh", "image", "image_colorspace", "camera", "lighting", "calibration", "reflectance")
 _CAMERA_KEYS = ("width", "height", "K", "world_to_camera", "dist")
 _LIGHTING_KEYS = ("ambient", "lights")
 _LIGHT_KEYS = {"sun": ("type", "direction", "irradiance", "angular_diameter_deg"),
@@ -58,7 +58,9 @@ class Scene:
 
     ``photo (H, W, 3) float32`` linear RGB (non-finite pixels set to 0), ``photo_invalid (H, W)
     bool`` (pixels that were NaN/Inf in the file), ``lighting`` the original lighting or None,
-    ``calibration`` or None. ``path`` is the scene YAML file.
+    ``calibration`` or None. ``path`` is the scene YAML file. ``reflectance``: the optional
+    ``{part name: (3,) float64}`` diffuse reflectances the indirect light uses for surfaces the
+    camera does not see (:mod:`relightjax.transport`), or None.
     """
 
     path: str
@@ -70,6 +72,7 @@ class Scene:
     calibration: Calibration | None = None
     mesh_path: str | None = None
     image_path: str | None = None
+    reflectance: dict | None = None
 
 
 # ----------------------------------------------------------------------------- YAML reading
@@ -451,5 +454,23 @@ def load_scene(path) -> Scene:
                          f"the camera is {camera.width}x{camera.height}")
         calibration = Calibration(parts=parts, mask=mask, albedo=albedo)
 
+    reflectance = None
+    if d.get("reflectance") is not None:
+        r = ctx.mapping(d["reflectance"], "reflectance")
+        reflectance = {}
+        for name, v in r.items():
+            key = f"reflectance.{name}"
+            if not isinstance(name, str) or name not in mesh.part_names:
+                close = difflib.get_close_matches(str(name), mesh.part_names, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                ctx.fail(key, f"the mesh {mesh_path} has no part {name!r}{hint}; "
+                         f"available parts: {', '.join(mesh.part_names)}")
+            rho = ctx.vector(v, 3, key, "[r, g, b] in [0, 1)", nonneg=True)
+            if np.any(rho >= 1):
+                ctx.fail(key, f"expected a reflectance [r, g, b] in [0, 1) (a surface reflecting all the light it "
+                         f"receives never lets the bounces converge), got {rho.tolist()}")
+            reflectance[name] = rho
+
     return Scene(path=path, mesh=mesh, camera=camera, photo=photo, photo_invalid=invalid,
-                 lighting=lighting, calibration=calibration, mesh_path=mesh_path, image_path=image_path)
+                 lighting=lighting, calibration=calibration, mesh_path=mesh_path, image_path=image_path,
+                 reflectance=reflectance)

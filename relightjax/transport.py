@@ -11,8 +11,9 @@ exitance of the surface ``y`` a ray from ``x`` hits and ``rho`` its diffuse refl
 
 Discretisation (precomputed once per scene in :func:`build`, host side):
 
-- **Patches**: ``M`` area-balanced clusters of the mesh's surface sides (open triangles have two
-  sides, closed parts only their outside), each the Voronoi cell of a centre in a
+- **Patches**: ``M`` area-balanced clusters of the mesh's surface sides that can matter (the
+  sides the camera sees and every side that rays from those reach, breadth first: a closed
+  room's outer walls get none), each the Voronoi cell of a centre in a
   (position, normal, part) embedding, so a cell never spans a crease or two parts; each patch
   keeps its dense sub-samples (about ``patch_samples``), where its direct light is evaluated
   every frame with the ordinary shadow rays.
@@ -57,10 +58,10 @@ from .irradiance import Surface
 from .sampling import cosine_directions
 
 MODES = ("auto", "on", "off")
-# auto: the indirect share of the photo's light below which the mode stays off, and the drop in
-# the within-part spread of log reflectance it must bring (see docs/method.md)
+# auto: the indirect share of the photo's light below which the mode stays off, and the least
+# bounce_slope (1: the photo shows the bounce light the transport predicts, 0: it shows none)
 AUTO_MIN_SHARE = 0.03
-AUTO_MIN_GAIN = 0.02
+AUTO_MIN_SLOPE = 0.5
 _LAMBDA = 0.5      # weight of the normal in the (position, normal, part) embedding (internal units)
 _PART_SEP = 16.0   # parts never share a patch
 
@@ -123,20 +124,47 @@ def _embed(p, n, part) -> np.ndarray:
                            _PART_SEP * np.asarray(part, np.float64)[:, None]], 1)
 
 
-def _sides(geom: Geometry):
-    """Surface sides: ``(tri (K,), normal (K, 3), area (K,))``: both sides of open triangles, the
-    outside of closed parts, nothing for degenerate triangles."""
+def _all_sides(geom: Geometry):
+    """Both sides of every triangle of non-zero area: ``(tri (K,), sign (K,) +-1, area (K,))``."""
     v0, v1, v2 = (np.asarray(x, np.float64) for x in (geom.v0, geom.v1, geom.v2))
-    n = np.asarray(geom.normal, np.float64)
     area = 0.5 * np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
-    orient = np.asarray(geom.orient)
-    ok = area > 0
-    T = np.arange(len(area))
-    closed = ok & (orient != 0)
-    open_ = ok & (orient == 0)
-    tri = np.concatenate([T[closed], T[open_], T[open_]])
-    nrm = np.concatenate([n[closed] * orient[closed, None], n[open_], -n[open_]])
-    return tri, nrm, area[tri]
+    T = np.nonzero(area > 0)[0]
+    return np.concatenate([T, T]), np.concatenate([np.ones(len(T)), -np.ones(len(T))]), np.concatenate([area[T]] * 2)
+
+
+def _reachable_sides(geom: Geometry, gb, tracer, rng, n: int = 16384, rays: int = 9, levels: int = 8) -> np.ndarray:
+    """Which triangle sides can matter to the camera's pixels: the sides it sees, and every side
+    a ray from a reachable side hits (breadth first, ``n`` area samples x ``rays`` rays a level).
+    Returns a bool ``(T, 2)`` (column 0: the side of +normal). A closed room's outer walls, the
+    underside of a ground, the inside of a closed object never get patches."""
+    T = geom.num_triangles
+    nrm = np.asarray(geom.normal, np.float64)
+    reach = np.zeros((T, 2), bool)
+    tri = np.asarray(gb.tri_id).reshape(-1)
+    ok = tri >= 0
+    t = tri[ok]
+    sgn = np.sum(np.asarray(gb.normal, np.float64).reshape(-1, 3)[ok] * nrm[t], 1) >= 0
+    reach[t, np.where(sgn, 0, 1)] = True
+    v0, v1, v2 = (np.asarray(x, np.float64) for x in (geom.v0, geom.v1, geom.v2))
+    area = 0.5 * np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
+    reach &= (area > 0)[:, None]
+    for _ in range(levels):
+        st, sc = np.nonzero(reach)
+        sign = np.where(sc == 0, 1.0, -1.0)
+        p, nn, tt = _sample_sides(geom, st, nrm[st] * sign[:, None], area[st], n, rng)
+        D = cosine_directions(nn, rays, int(rng.integers(1 << 30))).reshape(-1, 3)
+        O = np.repeat(_offset(p, nn), rays, 0)
+        htri, _ = tracer(O, D)
+        hit = htri >= 0
+        h = htri[hit]
+        facing_pos = np.sum(nrm[h] * D[hit], 1) < 0  # the ray meets the +normal side
+        new = np.zeros_like(reach)
+        new[h, np.where(facing_pos, 0, 1)] = True
+        new &= ~reach
+        if not new.any():
+            break
+        reach |= new
+    return reach
 
 
 def _sample_sides(geom: Geometry, tri, nrm, area, n: int, rng) -> tuple:
@@ -250,9 +278,18 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     t0 = time.perf_counter()
     rng = np.random.default_rng(o.seed)
     H, W = gb.shape
-    tri_s, nrm_s, area_s = _sides(geom)
+    tracer = _Tracer(geom)
+    tri_s, sign_s, area_s = _all_sides(geom)
     if len(tri_s) == 0:
         raise SceneError("the mesh has no triangle of non-zero area, which indirect light needs", key="mesh")
+    reach = _reachable_sides(geom, gb, tracer, rng)
+    keep_s = reach[tri_s, np.where(sign_s > 0, 0, 1)]
+    if not keep_s.any():
+        raise SceneError("the camera sees no surface, which indirect light needs", key="camera")
+    tri_s, area_s = tri_s[keep_s], area_s[keep_s]
+    nrm_s = np.asarray(geom.normal, np.float64)[tri_s] * sign_s[keep_s][:, None]
+    tm["sides_reachable"] = int(keep_s.sum())
+    tm["sides_total"] = int(len(keep_s))
     M0 = int(o.patches) or patch_count(float(area_s.sum()), H * W)
     cp, cn, ct = _sample_sides(geom, tri_s, nrm_s, area_s, M0, rng)
     part_t = np.asarray(geom.part)
@@ -270,7 +307,6 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     tm["patches_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    tracer = _Tracer(geom)
     r = max(1, int(math.ceil(o.patch_rays / o.patch_samples)))
     r = int(round(math.sqrt(r))) ** 2 or 1
     Dd = cosine_directions(sn, r, o.seed + 1).reshape(-1, 3)
@@ -449,7 +485,7 @@ def sample_unit_terms(samples: Surface, sample_patch, inv_count, sky, geom: Geom
 class Estimate:
     """Result of :func:`estimate`: ``reflectance (M, 3)``, ``exitance (M, 3)`` under the
     original lighting, the counts of clamped and hidden patches, the fixed point's residual and
-    the auto-mode evidence (``indirect_share``, ``spread_off``, ``spread_on``)."""
+    the auto-mode evidence (``indirect_share``, ``bounce_slope``: :func:`bounce_slope`)."""
 
     reflectance: np.ndarray
     exitance: np.ndarray
@@ -458,8 +494,7 @@ class Estimate:
     visible: int
     residual: float
     indirect_share: float
-    spread_off: float
-    spread_on: float
+    bounce_slope: float
     iterations: int
 
 
@@ -486,23 +521,32 @@ def _solve_exitance(rho, F, D, B0=None, tol=1e-7, max_iter=2000):
                          f"{max_iter} sweeps): reflectances too close to 1?")
 
 
-def _spread(L, I, reliable, part) -> float:
-    """Within-part spread of the log reflectance ``log(pi L / I)``: the median absolute deviation
-    of each part, weighted by its pixels (textures add to both modes alike; a wrong transport
-    model adds a lit/shadowed split)."""
-    ok = reliable & np.all(I > 0, 1) & np.all(L > 0, 1)
-    if not ok.any():
-        return 0.0
-    r = np.log(np.mean(L[ok], 1) / np.mean(I[ok], 1))
+def bounce_slope(L, D, E, ok, part) -> float:
+    """Evidence for indirect light in the photo itself: the within-part regression slope of
+    ``y = log(pi L / D)`` (the reflectance the direct model implies) on
+    ``x = log((D + E) / D)`` (how much the transport adds). If the photo's light did bounce,
+    ``pi L = rho (D + E)`` and ``y = log rho + x``: slope 1; in a world where nothing bounces,
+    ``pi L = rho D``: slope 0. Per-part means are removed (albedo differs between parts); the
+    texture within a part is noise uncorrelated with ``x``; the 5% most extreme residuals on
+    either side are trimmed. ``L, D, E (N, 3)``; returns NaN when ``x`` does not vary."""
+    lum = lambda a: a @ np.array([0.2126, 0.7152, 0.0722])
+    l, d, e = lum(L), lum(D), lum(E)
+    ok = ok & (l > 0) & (d > 1e-3 * max(float(np.median(d[ok])) if ok.any() else 0.0, 1e-30)) & (e >= 0)
+    if ok.sum() < 64:
+        return float("nan")
+    y = np.log(l[ok] / d[ok])
+    x = np.log1p(e[ok] / d[ok])
     p = part[ok]
-    tot, n = 0.0, 0
-    for q in np.unique(p):
-        x = r[p == q]
-        if x.size < 16:
-            continue
-        tot += float(np.median(np.abs(x - np.median(x)))) * x.size
-        n += x.size
-    return tot / n if n else 0.0
+    uniq, inv = np.unique(p, return_inverse=True)
+    cnt = np.bincount(inv)
+    x = x - (np.bincount(inv, x) / cnt)[inv]
+    y = y - (np.bincount(inv, y) / cnt)[inv]
+    lo, hi = np.quantile(y, [0.05, 0.95])
+    keep = (y >= lo) & (y <= hi)
+    sxx = float(np.sum(x[keep] ** 2))
+    if sxx <= 1e-9 * max(int(keep.sum()), 1):
+        return float("nan")
+    return float(np.sum(x[keep] * y[keep]) / sxx)
 
 
 def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, options: TransportOptions) -> Estimate:
@@ -562,8 +606,8 @@ def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, opt
     v = pp >= 0
     share = float(np.sum(luma(E[v])) / max(np.sum(luma(Dp[v] + E[v])), 1e-30))
     return Estimate(reflectance=rho, exitance=B, clamped=clamped, hidden=int(M - vis.sum()), visible=int(vis.sum()),
-                    residual=res, indirect_share=share, spread_off=_spread(L, Dp, reliable, part_px),
-                    spread_on=_spread(L, Dp + E, reliable, part_px), iterations=o.iterations)
+                    residual=res, indirect_share=share, bounce_slope=bounce_slope(L, Dp, E, reliable, part_px),
+                    iterations=o.iterations)
 
 
 def operator(rho: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -627,12 +671,13 @@ _indirect = eqx.filter_jit(lambda tr, d: tr.indirect(d))
 
 
 def decide(est: Estimate) -> bool:
-    """The ``auto`` rule: on when indirect light is a share of the photo's light that matters
-    (>= :data:`AUTO_MIN_SHARE`) and the transport explains the photo better than the paper's
-    model: the within-part spread of the estimated log reflectance drops by at least
-    :data:`AUTO_MIN_GAIN` (lit and shadowed pixels of a part agree once the bounce light is
-    counted; in a world where nothing bounces, they agree without it)."""
-    return est.indirect_share >= AUTO_MIN_SHARE and (est.spread_off - est.spread_on) >= AUTO_MIN_GAIN
+    """The ``auto`` rule: on when the transport predicts indirect light that is a share of the
+    photo's light that matters (>= :data:`AUTO_MIN_SHARE`) and the photo shows it: pixels of a
+    part that get more bounce light relative to their direct light are brighter in the photo by
+    that much (:func:`bounce_slope` >= :data:`AUTO_MIN_SLOPE`; in a world where nothing bounces
+    the slope is 0 and the mode stays off)."""
+    k = est.bounce_slope
+    return bool(est.indirect_share >= AUTO_MIN_SHARE and np.isfinite(k) and k >= AUTO_MIN_SLOPE)
 
 
 PROBE = TransportOptions(patches=256, patch_samples=4, patch_rays=64, gather_rays=16)
@@ -640,11 +685,12 @@ PROBE = TransportOptions(patches=256, patch_samples=4, patch_rays=64, gather_ray
 
 def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_terms_px,
           bake_options, options: TransportOptions = TransportOptions(), clip_level=None, photo_invalid=None,
-          layout: Layout | None = None):
+          layout: Layout | None = None, estimate_only: bool = False):
     """Precompute indirect light for the photo's pixels. ``photo (H, W, 3)`` linear;
     ``sun_terms_px (S0, N)``, ``point_terms_px (P0, N)`` the bake's unit direct terms.
     Returns ``(Indirect, pixel_sky (N,), Estimate)``; the bake's sky is replaced by
-    ``pixel_sky`` (the escaped share of the gather rays)."""
+    ``pixel_sky`` (the escaped share of the gather rays). ``estimate_only``: stop after the
+    reflectance estimate (the ``auto`` probe), returning ``(None, pixel_sky, Estimate)``."""
     t_all = time.perf_counter()
     lay = build_layout(gb, geom, fx, options) if layout is None else layout
     H, W = gb.shape
@@ -674,6 +720,8 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
     t0 = time.perf_counter()
     est = estimate(lay, L, ok, Dp, Dm, np.asarray(gb.part).reshape(-1), options)
     t_est = time.perf_counter() - t0
+    if estimate_only:
+        return None, lay.pixel_sky, est
     t0 = time.perf_counter()
     tr = device_transport(lay, est.reflectance)
     tr = Transport(samples=samples, sample_patch=tr.sample_patch, inv_count=tr.inv_count, sky=tr.sky, op=tr.op,
@@ -686,7 +734,7 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
             "gather_rays": int(lay.links.shape[1]), "gather_stride": lay.stride, "rays": int(lay.timings["rays"]),
             "clamped_reflectances": est.clamped, "hidden_patches": est.hidden, "visible_patches": est.visible,
             "fixed_point_residual": est.residual, "indirect_share": est.indirect_share,
-            "spread_off": est.spread_off, "spread_on": est.spread_on,
+            "bounce_slope": est.bounce_slope,
             "timings": dict(lay.timings, direct_s=t_direct, estimate_s=t_est, operator_s=t_op,
                             total_s=time.perf_counter() - t_all)}
     return Indirect(transport=tr, terms=terms, info=info), lay.pixel_sky, est
