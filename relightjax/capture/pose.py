@@ -200,12 +200,19 @@ def solve_pose(world, pixel, width: int, height: int, intrinsics: Intrinsics | N
     if focal:
         candidates += [(s[2][0], s[2][1], centred_K(s[1], width, height)) for s in starts[1:]]
     best = None
+    inl0 = inl
     for rv, tv, K in candidates:
-        for _ in range(2):  # LM on the inliers, then once more on the inliers of that pose
+        inl = inl0.copy()
+        for _ in range(4):  # LM on the inliers, then again on the inliers of that pose
             rv, tv, K, it = _lm(world[inl], pixel[inl], K, dist, rv, tv, focal)
             e = reprojection_errors(world, pixel, K, dist, cv2.Rodrigues(rv)[0], tv)
-            new = e < thr
-            if not ransac or new.sum() < need or np.array_equal(new, inl):
+            if not ransac:
+                break
+            # RANSAC's fixed threshold suits mis-clicks; a corner detected a few pixels off among
+            # corners good to 0.1 px is caught by the residuals' own scale (Rayleigh median 1.18 sigma)
+            sigma = float(np.median(e[inl])) / 1.1774
+            new = e < min(thr, max(6.0 * sigma, 1.0))
+            if new.sum() < max(need, int(np.ceil(0.8 * inl0.sum()))) or np.array_equal(new, inl):
                 break
             inl = new
         rms = float(np.sqrt(np.mean(e[inl] ** 2)))
