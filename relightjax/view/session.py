@@ -63,8 +63,10 @@ Send = Callable[[dict, "bytes | None"], None]
 
 
 def _srgb_encode(x):
-    # IEC 61966-2-1, on values already clipped to [0, 1]
-    return jnp.where(x <= 0.0031308, 12.92 * x, 1.055 * jnp.power(jnp.maximum(x, 0.0031308), 1 / 2.4) - 0.055)
+    # IEC 61966-2-1, on values already clipped to [0, 1]; exp(log(x) / 2.4), not jnp.power:
+    # XLA:CPU's pow took 22 ms at 1 MP, exp/log 3.5 ms (same 8-bit values within one level)
+    pw = jnp.exp(jnp.log(jnp.maximum(x, 0.0031308)) * (1 / 2.4))
+    return jnp.where(x <= 0.0031308, 12.92 * x, 1.055 * pw - 0.055)
 
 
 @functools.partial(jax.jit, static_argnames=("mode", "bgr"))

@@ -1,0 +1,178 @@
+"""The viewer page driven in chromium: input-to-paint and memory over many input events (issue 15).
+
+A ``ViewSession`` on the bundled (crude) scene scaled to ``--mp`` megapixels (or, with
+``--mesh synthetic``, the 102k-triangle ground + 5 icospheres of ``relightjax.bench``) is served
+by ``ViewServer`` in this process and the page is opened in Debian's chromium (Playwright). Then:
+
+1. latency: ``--samples`` slider moves, one at a time (the next after the previous frame was
+   painted, ``--gap-ms`` later): the sun's azimuth (a full shadow pass per frame) and the ambient
+   intensity (cached terms re-weighted). Input-to-paint is the page's own timer (from the input
+   event to the end of ``drawImage``; ``present`` adds the wait for the next animation frame);
+2. the peer in the same run: the same parameters rendered and JPEG-encoded by the session
+   directly (no browser, no socket), the floor of what the page can show;
+3. memory: ``--events`` input events on the azimuth slider, one every ``--event-ms`` ms (faster
+   than frames render: most are folded into newer parameters), with this process's resident
+   memory (the server: session, XLA, starlette) and the page's JS heap (CDP) sampled every
+   1,000 events. Growth is the last sample minus the one after the first 1,000 (warm-up).
+
+Prints one JSON object (and writes ``--json``).
+
+    python benchmarks/viewer.py [--mp 1] [--samples 60] [--events 10000] [--mesh demo|synthetic]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+
+
+def log(s):
+    print(s, file=sys.stderr, flush=True)
+
+
+def rss_mib() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def stats(xs) -> dict:
+    xs = np.asarray(xs, float)
+    if xs.size == 0:
+        return {"n": 0}
+    return {"n": int(xs.size), "median_ms": float(np.median(xs)), "p90_ms": float(np.percentile(xs, 90)),
+            "min_ms": float(xs.min()), "max_ms": float(xs.max())}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--mp", type=float, default=1.0)
+    ap.add_argument("--mesh", choices=("demo", "synthetic"), default="demo")
+    ap.add_argument("--samples", type=int, default=60, help="slider moves timed per kind of change")
+    ap.add_argument("--gap-ms", type=float, default=50.0)
+    ap.add_argument("--events", type=int, default=10000)
+    ap.add_argument("--event-ms", type=float, default=2.0)
+    ap.add_argument("--sun-samples", type=int, default=16)
+    ap.add_argument("--json")
+    args = ap.parse_args(argv)
+
+    import jax
+    from playwright.sync_api import sync_playwright
+
+    from relightjax.bake import BakeOptions
+    from relightjax.bench import machine_info, scaled_scene, synthetic_scene
+    from relightjax.demo import demo_scene_path
+    from relightjax.pipeline import prepare
+    from relightjax.scene import load_scene
+    from relightjax.view.server import ViewServer
+    from relightjax.view.session import ViewSession, parse_params
+
+    base = load_scene(demo_scene_path()) if args.mesh == "demo" else synthetic_scene(5, 5)
+    scene = scaled_scene(base, args.mp)
+    t0 = time.perf_counter()
+    prep = prepare(scene, options=BakeOptions(sun_samples=args.sun_samples))
+    jax.block_until_ready(prep.relighter.albedo)
+    out = {"benchmark": "viewer", "mesh": args.mesh, "width": scene.camera.width, "height": scene.camera.height,
+           "triangles": int(scene.mesh.num_triangles), "prepare_s": time.perf_counter() - t0, **machine_info()}
+    log(f"prepared {out['width']}x{out['height']}, {out['triangles']} triangles in {out['prepare_s']:.1f} s")
+    session = ViewSession(prep)
+    server = ViewServer(session, port=0).start()
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        raise SystemExit("Debian's chromium is needed: apt-get install -y chromium")
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            page.goto(server.url)
+            page.wait_for_function("window.relightViewer && window.relightViewer.framesPainted > 0",
+                                   timeout=300_000)
+            out["latency"] = {}
+            out["peer_session_frame"] = {}
+            for kind, role, values in (
+                    ("sun_moved", "sun-azimuth", lambda i: -150 + (i * 7) % 300),
+                    ("intensity_only", "ambient-intensity", lambda i: round(0.2 + 0.01 * (i % 60), 2))):
+                sel = f"input[data-role={role}]"
+                n0 = page.evaluate("window.relightViewer.latencies.length")
+                p0 = page.evaluate("window.relightViewer.presentLatencies.length")
+                for i in range(args.samples + 3):  # the first moves compile (new shapes / cache misses)
+                    page.evaluate("([sel, v]) => { const e = document.querySelector(sel); e.value = String(v);"
+                                  " e.dispatchEvent(new Event('input', {bubbles: true})); }", [sel, values(i)])
+                    page.wait_for_function("!window.relightViewer.busy()", timeout=300_000)
+                    page.wait_for_timeout(args.gap_ms)
+                lat = page.evaluate("window.relightViewer.latencies")[n0 + 3:]
+                pres = page.evaluate("window.relightViewer.presentLatencies")[p0 + 3:]
+                out["latency"][kind] = {"paint": stats(lat), "present": stats(pres)}
+                # the peer: the session alone, on the page's last parameters
+                lighting, params = parse_params(page.evaluate("window.relightViewer.params()"))
+                ts = []
+                for i in range(args.samples):
+                    if kind == "sun_moved":  # a new direction each call, as on the page
+                        params["lighting"]["lights"][0]["direction"][0] += 1e-4 * (i + 1)
+                        lighting, params = parse_params(params)
+                    t = time.perf_counter()
+                    _, _, tm = session.render(lighting, params, lossless=False)
+                    ts.append((time.perf_counter() - t) * 1e3)
+                out["peer_session_frame"][kind] = stats(ts)
+                log(f"{kind}: input-to-paint median {out['latency'][kind]['paint'].get('median_ms', float('nan')):.1f} ms,"
+                    f" session frame median {np.median(ts):.1f} ms")
+
+            cdp = page.context.new_cdp_session(page)
+            cdp.send("Performance.enable")
+
+            def js_heap_mib():
+                m = {x["name"]: x["value"] for x in cdp.send("Performance.getMetrics")["metrics"]}
+                return m.get("JSHeapUsedSize", float("nan")) / 2**20
+
+            f0 = session.stats["frames"]
+            samples = []
+            chunk = 1000
+            t_start = time.perf_counter()
+            for k in range(0, args.events, chunk):
+                n = min(chunk, args.events - k)
+                page.evaluate("""async ([n, k0, dt]) => {
+                    const e = document.querySelector('input[data-role=sun-azimuth]');
+                    for (let i = 0; i < n; i++) {
+                        e.value = String(-150 + ((k0 + i) * 3) % 300);
+                        e.dispatchEvent(new Event('input', {bubbles: true}));
+                        await new Promise((r) => setTimeout(r, dt));
+                    }
+                }""", [n, k, args.event_ms])
+                page.wait_for_function("!window.relightViewer.busy()", timeout=300_000)
+                cdp.send("HeapProfiler.collectGarbage")
+                import gc
+
+                gc.collect()
+                samples.append({"events": k + n, "rss_mib": rss_mib(), "js_heap_mib": js_heap_mib(),
+                                "frames": session.stats["frames"] - f0})
+                log(f"{k + n} events: rss {samples[-1]['rss_mib']:.1f} MiB, js heap "
+                    f"{samples[-1]['js_heap_mib']:.2f} MiB, frames {samples[-1]['frames']}")
+            wall = time.perf_counter() - t_start
+            ref = samples[0] if len(samples) > 1 else samples[-1]
+            out["memory"] = {"events": args.events, "event_ms": args.event_ms, "wall_s": wall,
+                             "frames_rendered": samples[-1]["frames"], "samples": samples,
+                             "rss_growth_mib": samples[-1]["rss_mib"] - ref["rss_mib"],
+                             "js_heap_growth_mib": samples[-1]["js_heap_mib"] - ref["js_heap_mib"]}
+            browser.close()
+    finally:
+        server.stop()
+    out["session_stats"] = dict(session.stats)
+    text = json.dumps(out, indent=1)
+    print(text)
+    if args.json:
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        with open(args.json, "w") as f:
+            f.write(text)
+    return out
+
+
+if __name__ == "__main__":
+    main()
