@@ -66,7 +66,7 @@ def test_merge_recovers_the_radiance(tmp_path, curve):
     imgs, times = hdr.read_brackets(paths, TIMES)
     merged, response = hdr.merge_debevec(imgs, times)
     err, cover = _log_error(merged, E)
-    assert cover > 0.99 and err < 0.03, (err, cover)  # 3% over four decades
+    assert cover > 0.99 and err < 0.015, (err, cover)  # 1.5% over four decades (measured 0.5%)
     assert np.all(np.diff(response[5:250].mean(1)) > 0)  # a monotone response
     # a single exposure decoded as sRGB: right only for the sRGB camera, off by far more otherwise
     from relightjax.io import srgb_to_linear
@@ -75,8 +75,10 @@ def test_merge_recovers_the_radiance(tmp_path, curve):
     mid = (imgs[2].min(-1) > 10) & (imgs[2].max(-1) < 245)
     d = np.log(single[mid] + 1e-9) - np.log(E[mid])
     single_err = float(np.median(np.abs(d - np.median(d))))
-    if curve is _FILMIC:
-        assert single_err > 3 * err, (single_err, err)
+    if curve is _FILMIC:  # measured 0.47 against 0.005
+        assert single_err > 0.2 and single_err > 20 * err, (single_err, err)
+    else:
+        assert single_err < 0.02, single_err
 
 
 def test_cli_reads_exif_times_and_writes_linear_exr(tmp_path, capsys):
