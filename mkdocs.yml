@@ -38,6 +38,7 @@ nav:
   - Method and modules: method.md
   - Scene and lighting formats: formats.md
   - Command line: cli.md
+  - Calibrate a photo: calibrate_photo.md
   - Experiments and presets: experiments.md
   - Light estimation: calibration.md
   - Validation against Mitsuba: validation.md
