@@ -4,10 +4,14 @@ A ``ViewSession`` on the bundled (crude) scene scaled to ``--mp`` megapixels (or
 ``--mesh synthetic``, the 102k-triangle ground + 5 icospheres of ``relightjax.bench``) is served
 by ``ViewServer`` in this process and the page is opened in Debian's chromium (Playwright). Then:
 
-1. latency: ``--samples`` slider moves, one at a time (the next after the previous frame was
-   painted, ``--gap-ms`` later): the sun's azimuth (a full shadow pass per frame) and the ambient
-   intensity (cached terms re-weighted). Input-to-paint is the page's own timer (from the input
-   event to the end of ``drawImage``; ``present`` adds the wait for the next animation frame);
+1. latency, for the sun's azimuth (a full shadow pass per frame) and the ambient intensity
+   (cached terms re-weighted): ``isolated``, ``--samples`` slider moves one at a time (the next
+   ``--gap-ms`` after the previous frame was painted); ``drag``, ``--drag-events`` input events
+   one per animation frame (60 Hz, as a pointer drag delivers them), folded into the newest
+   parameters while a frame renders. Input-to-paint is the page's own timer (from the first
+   input event folded into a frame's parameters to the end of ``drawImage``; ``present`` adds
+   the wait for the next animation frame), with a median breakdown (input -> frame received,
+   decode + draw, the session's render and encode);
 2. the peer in the same run: the same parameters rendered and JPEG-encoded by the session
    directly (no browser, no socket), the floor of what the page can show;
 3. memory: ``--events`` input events on the azimuth slider, one every ``--event-ms`` ms (faster
@@ -57,7 +61,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--mp", type=float, default=1.0)
     ap.add_argument("--mesh", choices=("demo", "synthetic"), default="demo")
     ap.add_argument("--samples", type=int, default=60, help="slider moves timed per kind of change")
-    ap.add_argument("--gap-ms", type=float, default=50.0)
+    ap.add_argument("--gap-ms", type=float, default=50.0, help="pause after each painted frame (isolated moves)")
+    ap.add_argument("--drag-events", type=int, default=180, help="input events of the 60 Hz drag")
     ap.add_argument("--events", type=int, default=10000)
     ap.add_argument("--event-ms", type=float, default=2.0)
     ap.add_argument("--sun-samples", type=int, default=16)
@@ -96,10 +101,19 @@ def main(argv=None) -> dict:
             page.wait_for_function("window.relightViewer && window.relightViewer.framesPainted > 0",
                                    timeout=300_000)
             out["latency"] = {}
+
+            def collect(n0, p0):
+                lat = page.evaluate("window.relightViewer.latencies")[n0:]
+                pres = page.evaluate("window.relightViewer.presentLatencies")[p0:]
+                bd = page.evaluate("window.relightViewer.breakdown")[n0:]
+                return {"paint": stats(lat), "present": stats(pres),
+                        "median_breakdown_ms": {k: float(np.median([b[k] for b in bd])) if bd else None
+                                                for k in ("received", "decodeDraw", "render", "encode")}}
             out["peer_session_frame"] = {}
+            # intensity-only first: once the sun has moved, every frame has its shadow pass
             for kind, role, values in (
-                    ("sun_moved", "sun-azimuth", lambda i: -150 + (i * 7) % 300),
-                    ("intensity_only", "ambient-intensity", lambda i: round(0.2 + 0.01 * (i % 60), 2))):
+                    ("intensity_only", "ambient-intensity", lambda i: round(0.2 + 0.01 * (i % 60), 2)),
+                    ("sun_moved", "sun-azimuth", lambda i: -150 + (i * 7) % 300)):
                 sel = f"input[data-role={role}]"
                 n0 = page.evaluate("window.relightViewer.latencies.length")
                 p0 = page.evaluate("window.relightViewer.presentLatencies.length")
@@ -108,9 +122,21 @@ def main(argv=None) -> dict:
                                   " e.dispatchEvent(new Event('input', {bubbles: true})); }", [sel, values(i)])
                     page.wait_for_function("!window.relightViewer.busy()", timeout=300_000)
                     page.wait_for_timeout(args.gap_ms)
-                lat = page.evaluate("window.relightViewer.latencies")[n0 + 3:]
-                pres = page.evaluate("window.relightViewer.presentLatencies")[p0 + 3:]
-                out["latency"][kind] = {"paint": stats(lat), "present": stats(pres)}
+                out["latency"][kind] = {"isolated": collect(n0 + 3, p0 + 3)}
+                # a drag: one input event per animation frame (60 Hz), as pointermove delivers them
+                n0 = page.evaluate("window.relightViewer.latencies.length")
+                p0 = page.evaluate("window.relightViewer.presentLatencies.length")
+                page.evaluate("""async ([sel, n, vals]) => {
+                    const e = document.querySelector(sel);
+                    for (let i = 0; i < n; i++) {
+                        await new Promise((r) => requestAnimationFrame(r));
+                        e.value = String(vals[i % vals.length]);
+                        e.dispatchEvent(new Event('input', {bubbles: true}));
+                    }
+                }""", [sel, args.drag_events, [values(i) for i in range(50)]])
+                page.wait_for_function("!window.relightViewer.busy()", timeout=300_000)
+                out["latency"][kind]["drag"] = collect(n0, p0)
+                out["latency"][kind]["drag"]["input_events"] = args.drag_events
                 # the peer: the session alone, on the page's last parameters
                 lighting, params = parse_params(page.evaluate("window.relightViewer.params()"))
                 ts = []
@@ -122,8 +148,11 @@ def main(argv=None) -> dict:
                     _, _, tm = session.render(lighting, params, lossless=False)
                     ts.append((time.perf_counter() - t) * 1e3)
                 out["peer_session_frame"][kind] = stats(ts)
-                log(f"{kind}: input-to-paint median {out['latency'][kind]['paint'].get('median_ms', float('nan')):.1f} ms,"
-                    f" session frame median {np.median(ts):.1f} ms")
+                for mode in ("isolated", "drag"):
+                    r = out["latency"][kind][mode]
+                    log(f"{kind} {mode}: input-to-paint median {r['paint'].get('median_ms', float('nan')):.1f} ms "
+                        f"(present {r['present'].get('median_ms', float('nan')):.1f}), breakdown {r['median_breakdown_ms']}")
+                log(f"{kind}: session frame median {np.median(ts):.1f} ms")
 
             cdp = page.context.new_cdp_session(page)
             cdp.send("Performance.enable")

@@ -169,12 +169,15 @@ def test_a_burst_of_200_messages_renders_few_frames_and_the_newest(server):
     handful of renders (<= 5, counted by the session), and the last frame is of the last message."""
     c = Client(server)
     c.until(lambda m: m["type"] == "frame" and m["format"] == "png")
-    before = server.session.stats["frames"]
+    st = server.session.stats
+    before, sent0 = st["frames"], st["jpeg"] + st["png"]
     for i in range(200):
         c.send({"type": "params", "seq": 1000 + i,
                 "params": {"lighting": lighting_dict(ambient=(0.2 + 0.002 * i,) * 3), "exposure": 0}})
     f, _, seen = c.until(lambda m: m["type"] == "frame" and m["format"] == "png")
-    rendered = server.session.stats["frames"] - before
+    rendered = st["frames"] - before  # jitted frame calls
+    sent = st["jpeg"] + st["png"] - sent0  # frames put on the socket (the lossless one included)
+    assert sent <= 5, sent
     assert f["seq"] == 1199
     assert rendered <= 5, rendered
     assert [m["seq"] for m in seen if m["type"] == "frame"][-1] == 1199

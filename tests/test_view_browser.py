@@ -196,7 +196,8 @@ def test_dragging_a_point_light_handle_moves_it_in_the_image_plane(page, server)
 def test_a_burst_of_200_input_events_renders_at_most_5_frames(page, server):
     wait_lossless(page)
     s0 = last_seq(page)
-    before = server.session.stats["frames"]
+    st = server.session.stats
+    before, sent0 = st["frames"], st["jpeg"] + st["png"]
     page.evaluate("""() => {
         const el = document.querySelector('input[data-role=ambient-intensity]');
         for (let i = 0; i < 200; i++) {
@@ -205,7 +206,9 @@ def test_a_burst_of_200_input_events_renders_at_most_5_frames(page, server):
         }
     }""")
     wait_lossless(page, s0)
-    rendered = server.session.stats["frames"] - before
+    rendered = st["frames"] - before  # jitted frame calls
+    sent = st["jpeg"] + st["png"] - sent0  # frames put on the socket (the lossless one included)
+    assert sent <= 5, sent
     assert 1 <= rendered <= 5, rendered
     # the newest parameters were rendered: the slider's last value is the session's ambient
     amb = server.session.params["lighting"]["ambient"]

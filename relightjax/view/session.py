@@ -9,7 +9,8 @@ Frames. :func:`frame_u8` is one jitted function per view mode: relight (the publ
 ``prep.relighter(lighting)``), exposure, the sRGB curve and the conversion to 8 bits all run
 inside it, so only ``H * W * 3`` bytes leave XLA. While parameters keep arriving a frame is sent
 as JPEG (OpenCV's libjpeg-turbo, 2.4 ms at 1 MP, measured in ``docs/viewer.md``); when no new
-parameters came for ``idle_s`` the same parameters are sent again losslessly (PNG).
+parameters came for ``idle_s`` the same frame is sent again losslessly (PNG, encoded on a thread
+of its own from the kept 8-bit frame, not rendered again, and dropped if new input overtakes it).
 
 Flow control. Only the newest parameters are kept (a new ``params`` message replaces a pending
 one, it is never queued), one render runs at a time in a worker thread, and a frame is not sent
@@ -35,6 +36,7 @@ What the session sends: ``hello`` (image size, camera, the initial parameters), 
 
 from __future__ import annotations
 
+import concurrent.futures
 import datetime
 import functools
 import json
@@ -169,7 +171,9 @@ class ViewSession:
         self.shape = (int(H), int(W))
         lo = lighting if lighting is not None else prepared.bake.lighting
         self._lighting, self.params = parse_params({"lighting": lighting_to_yaml_dict(lo)})
-        self.stats = {"frames": 0, "jpeg": 0, "png": 0, "errors": 0, "messages": 0}
+        # frames: renders (jitted frame calls); jpeg / png: frames sent; png_dropped: lossless
+        # frames overtaken by newer input before they were encoded
+        self.stats = {"frames": 0, "jpeg": 0, "png": 0, "png_dropped": 0, "errors": 0, "messages": 0}
         self._cond = threading.Condition()
         self._pending = None  # (seq, Lighting, params) newest not yet rendered
         self._last = None  # (seq, Lighting, params) last rendered
@@ -180,23 +184,33 @@ class ViewSession:
         self._closed = False
         self._worker: threading.Thread | None = None
         self._saves = 0
+        self._gen = 0  # counts renders started: a lossless frame of an older one is dropped
+        self._last_bgr = None
+        self._encoder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="relightjax-view-png")
 
     # ------------------------------------------------------------------------------ frames
-    def render(self, lighting: Lighting, params: dict, lossless: bool) -> tuple[np.ndarray, bytes, dict]:
-        """Render and encode one frame: ``(rgb uint8 (H, W, 3), encoded bytes, timings dict)``."""
-        t0 = time.perf_counter()
+    def _frame_bgr(self, lighting: Lighting, params: dict) -> np.ndarray:
         bgr = frame_u8(self.prepared.relighter, self.photo, lighting, jnp.float32(params["exposure"]),
                        mode=params["mode"], bgr=True)
-        bgr = np.asarray(jax.block_until_ready(bgr))
-        t1 = time.perf_counter()
+        return np.asarray(jax.block_until_ready(bgr))
+
+    def _encode(self, bgr: np.ndarray, lossless: bool) -> bytes:
         if lossless:
             ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
         else:
             ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if not ok:
             raise RuntimeError("frame encoding failed")
+        return buf.tobytes()
+
+    def render(self, lighting: Lighting, params: dict, lossless: bool) -> tuple[np.ndarray, bytes, dict]:
+        """Render and encode one frame: ``(rgb uint8 (H, W, 3), encoded bytes, timings dict)``."""
+        t0 = time.perf_counter()
+        bgr = self._frame_bgr(lighting, params)
+        t1 = time.perf_counter()
+        data = self._encode(bgr, lossless)
         t2 = time.perf_counter()
-        return bgr[..., ::-1], buf.tobytes(), {"render_ms": (t1 - t0) * 1e3, "encode_ms": (t2 - t1) * 1e3}
+        return bgr[..., ::-1], data, {"render_ms": (t1 - t0) * 1e3, "encode_ms": (t2 - t1) * 1e3}
 
     def hello(self) -> dict:
         """The first message to a page: image size, camera (OpenCV K, R, t: the page unprojects
@@ -238,6 +252,7 @@ class ViewSession:
             self._cond.notify_all()
         if self._worker is not None and self._worker is not threading.current_thread():
             self._worker.join(timeout=30)
+        self._encoder.shutdown(wait=False, cancel_futures=True)
 
     def _reply(self, header: dict, payload: bytes | None = None) -> None:
         send = self._send
@@ -346,21 +361,57 @@ class ViewSession:
             if job is None:
                 return
             seq, lighting, params, lossless = job
+            if lossless:
+                self._send_lossless(seq)
+                continue
+            with self._cond:
+                self._gen += 1
             try:
-                _, data, times = self.render(lighting, params, lossless)
+                t0 = time.perf_counter()
+                bgr = self._frame_bgr(lighting, params)
+                t1 = time.perf_counter()
+                data = self._encode(bgr, lossless=False)
+                times = {"render_ms": (t1 - t0) * 1e3, "encode_ms": (time.perf_counter() - t1) * 1e3}
             except Exception as e:  # noqa: BLE001 - reported to the page, the loop goes on
                 self.stats["errors"] += 1
                 self._reply({"type": "error", "message": f"rendering failed: {type(e).__name__}: {e}", "seq": seq})
                 with self._cond:
                     self._last, self._last_lossless = (seq, lighting, params), True
                 continue
-            fmt = "png" if lossless else "jpeg"
             self.stats["frames"] += 1
-            self.stats[fmt] += 1
+            self.stats["jpeg"] += 1
             with self._cond:
-                self._last, self._last_lossless = (seq, lighting, params), lossless
+                self._last, self._last_lossless, self._last_bgr = (seq, lighting, params), False, bgr
                 self._lighting, self.params = lighting, params
                 self._in_flight.append(seq)
-            H, W = self.shape
-            self._reply({"type": "frame", "seq": seq, "format": fmt, "width": W, "height": H,
-                         "frames": self.stats["frames"], **{k: round(v, 3) for k, v in times.items()}}, data)
+            self._send_frame(seq, "jpeg", data, times)
+
+    def _send_frame(self, seq: int, fmt: str, data: bytes, times: dict) -> None:
+        H, W = self.shape
+        self._reply({"type": "frame", "seq": seq, "format": fmt, "width": W, "height": H,
+                     "frames": self.stats["frames"], **{k: round(v, 3) for k, v in times.items()}}, data)
+
+    def _send_lossless(self, seq: int) -> None:
+        """PNG-encode the last rendered frame (no second render) on the encoder thread, so new
+        input can start a render meanwhile; a PNG overtaken by a newer render is dropped."""
+        with self._cond:
+            self._last_lossless = True
+            gen, bgr = self._gen, self._last_bgr
+
+        def encode():
+            try:
+                t0 = time.perf_counter()
+                data = self._encode(bgr, lossless=True)
+                times = {"render_ms": 0.0, "encode_ms": (time.perf_counter() - t0) * 1e3}
+            except Exception as e:  # noqa: BLE001 - reported to the page
+                self._reply({"type": "error", "message": f"encoding failed: {type(e).__name__}: {e}", "seq": seq})
+                return
+            with self._cond:
+                if gen != self._gen or self._send is None:
+                    self.stats["png_dropped"] += 1
+                    return
+                self.stats["png"] += 1
+                self._in_flight.append(seq)
+            self._send_frame(seq, "png", data, times)
+
+        self._encoder.submit(encode)

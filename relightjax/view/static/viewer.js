@@ -77,7 +77,7 @@ function unproject(cam, u, v, z) {
 
 // ---- the viewer ------------------------------------------------------------------------------
 export function createViewer(el, transport) {
-  const api = { latencies: [], presentLatencies: [], framesPainted: 0, framesByFormat: { jpeg: 0, png: 0 },
+  const api = { latencies: [], presentLatencies: [], breakdown: [], framesPainted: 0, framesByFormat: { jpeg: 0, png: 0 },
     lastFrame: null, errors: [], downloads: [], saved: [], connected: false, closed: null };
   let cam = null, W = 0, H = 0;
   let state = null; // {ambient: {colour, intensity}, lights: [...], mode, exposure, selected}
@@ -156,6 +156,7 @@ export function createViewer(el, transport) {
       buildControls();
       if (seq > 0) { dirty = true; trySend(); }
     } else if (msg.type === "frame") {
+      const tRecv = performance.now();
       const blob = new Blob([bytes], { type: msg.format === "png" ? "image/png" : "image/jpeg" });
       drawing = drawing.then(() => createImageBitmap(blob)).then((bmp) => {
         ctx.drawImage(bmp, 0, 0);
@@ -166,6 +167,10 @@ export function createViewer(el, transport) {
         if (t0 !== undefined && t0 !== null) {
           const lat = t - t0;
           api.latencies.push(lat);
+          // where the time went: input -> frame received (render, encode, socket) -> painted
+          api.breakdown.push({ total: lat, received: tRecv - t0, decodeDraw: t - tRecv, render: msg.render_ms,
+            encode: msg.encode_ms });
+          if (api.breakdown.length > 20000) api.breakdown.splice(0, 10000);
           requestAnimationFrame(() => api.presentLatencies.push(performance.now() - t0));
           if (api.latencies.length > 20000) api.latencies.splice(0, 10000);
           if (api.presentLatencies.length > 20000) api.presentLatencies.splice(0, 10000);
