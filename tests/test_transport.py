@@ -1,0 +1,340 @@
+"""Indirect light (relightjax.transport): statements of radiosity physics and of the inverse
+radiosity that the interreflection mode is built on.
+
+Tolerances: form factors are Monte Carlo fractions of N rays, standard error sqrt(F(1-F)/N);
+every bound below is at least 5 of those. The rest are float32 identities of the model."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import yaml
+
+from relightjax import transport as tp
+from relightjax.bake import BakeOptions, bake, with_indirect
+from relightjax.cli import main
+from relightjax.errors import SceneError
+from relightjax.geometry import prepare_geometry
+from relightjax.io import write_image
+from relightjax.lights import Lighting
+from relightjax.raster import rasterize
+from relightjax.relight import Relighter
+from scenes import box, concat, look_at_camera, quad
+
+OPTS = tp.TransportOptions(patches=384, patch_samples=8, patch_rays=256, gather_stride=3, gather_rays=64)
+
+
+def layout_of(V, F, P, cam, opts=OPTS):
+    geom = prepare_geometry(V, F, P)
+    gb = rasterize(geom, cam)
+    return geom, gb, tp.build_layout(gb, geom, float(cam.K[0, 0]), opts)
+
+
+def part_form_factor(lay, a, b):
+    """Area-weighted form factor from part ``a``'s patches to part ``b``'s."""
+    A = lay.area[lay.part == a]
+    Fab = lay.F[np.ix_(lay.part == a, lay.part == b)].sum(1)
+    return float(np.sum(A * Fab) / np.sum(A))
+
+
+def rect_parallel(a, b, c):
+    """Analytic form factor between two directly opposed a x b rectangles at distance c."""
+    X, Y = a / c, b / c
+    return 2 / (np.pi * X * Y) * (np.log(np.sqrt((1 + X**2) * (1 + Y**2) / (1 + X**2 + Y**2)))
+                                  + X * np.sqrt(1 + Y**2) * np.arctan(X / np.sqrt(1 + Y**2))
+                                  + Y * np.sqrt(1 + X**2) * np.arctan(Y / np.sqrt(1 + X**2))
+                                  - X * np.arctan(X) - Y * np.arctan(Y))
+
+
+def rect_perpendicular(w, h, l):
+    """Analytic form factor from rectangle 1 (width w, depth l) to a perpendicular rectangle 2
+    (height h, same edge length l) sharing that edge (Howell's catalogue, C-14)."""
+    H, W = h / l, w / l
+    A = (1 + W**2) * (1 + H**2) / (1 + W**2 + H**2)
+    B = W**2 * (1 + W**2 + H**2) / ((1 + W**2) * (W**2 + H**2))
+    C = H**2 * (1 + H**2 + W**2) / ((1 + H**2) * (W**2 + H**2))
+    return 1 / (np.pi * W) * (W * np.arctan(1 / W) + H * np.arctan(1 / H) - np.sqrt(H**2 + W**2)
+                              * np.arctan(1 / np.sqrt(H**2 + W**2)) + 0.25 * np.log(A * B**(W**2) * C**(H**2)))
+
+
+def test_parallel_rectangles_form_factor_and_reciprocity():
+    lower = quad([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])             # normal +z
+    upper = quad([[0, 0, 1], [0, 1, 1], [1, 1, 1], [1, 0, 1]])             # normal -z
+    V, F, P = concat(lower, upper)
+    cam = look_at_camera([0.5, -0.2, 0.5], [0.5, 0.6, 0.0], 40, 30, 30.0)
+    _, _, lay = layout_of(V, F, P, cam)
+    exact = rect_parallel(1.0, 1.0, 1.0)
+    assert abs(exact - 0.19982) < 1e-4
+    f01, f10 = part_form_factor(lay, 0, 1), part_form_factor(lay, 1, 0)
+    # ~190 patches x 256 rays per side: standard error ~0.0013
+    assert abs(f01 - exact) < 0.01 and abs(f10 - exact) < 0.01
+    # reciprocity A_0 F_01 = A_1 F_10 (equal areas)
+    A0, A1 = lay.area[lay.part == 0].sum(), lay.area[lay.part == 1].sum()
+    assert abs(A0 * f01 - A1 * f10) < 0.01 * A0
+    # rows are fractions of rays: with the sky they add to one
+    np.testing.assert_allclose(lay.F.sum(1) + lay.sky, 1.0, atol=1e-6)
+    # only the facing sides can matter: no patch on the backs
+    assert lay.timings["sides_reachable"] == 4 and lay.timings["sides_total"] == 8
+
+
+def test_perpendicular_rectangles_form_factor():
+    floor = quad([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])              # normal +z
+    wall = quad([[0, 1, 0], [1, 1, 0], [1, 1, 1], [0, 1, 1]])               # normal -y
+    V, F, P = concat(floor, wall)
+    cam = look_at_camera([0.5, -1.0, 1.2], [0.5, 0.6, 0.3], 40, 30, 30.0)
+    _, _, lay = layout_of(V, F, P, cam)
+    exact = rect_perpendicular(1.0, 1.0, 1.0)
+    assert abs(exact - 0.20004) < 1e-4
+    assert abs(part_form_factor(lay, 0, 1) - exact) < 0.01
+    assert abs(part_form_factor(lay, 1, 0) - exact) < 0.01
+
+
+@pytest.fixture(scope="module")
+def closed_room():
+    V, F = box((-1, -1, 0), (1, 1, 2))  # a closed (watertight) box: the camera is inside it
+    P = np.zeros(len(F), np.int32)
+    cam = look_at_camera([0.5, -0.7, 1.2], [-0.3, 0.8, 0.8], 48, 36, 30.0)
+    return layout_of(V, F, P, cam)
+
+
+def test_closed_room_is_a_furnace(closed_room):
+    """Every ray hits a wall, so F's rows sum to 1 and a uniform direct irradiance D on walls of
+    reflectance rho gives exitance B = rho D / (1 - rho) (the geometric series of bounces) and
+    indirect irradiance rho D / (1 - rho) everywhere."""
+    geom, gb, lay = closed_room
+    assert float(np.max(lay.sky)) < 2e-3 and float(np.max(lay.gather_sky)) < 2e-3
+    M = lay.num_patches
+    for rho in (0.3, 0.6, 0.9):
+        R = np.full((M, 3), rho)
+        op = tp.operator(R, lay.F)
+        B = np.einsum("cij,j->ci", op.astype(np.float64), np.ones(M))
+        leak = 1 - lay.F.sum(1)  # rays lost through Embree's edges (<2e-3)
+        bound = rho / (1 - rho) ** 2 * float(leak.max()) + 1e-4 * rho / (1 - rho)
+        np.testing.assert_allclose(B, rho / (1 - rho), atol=bound)
+        tr = tp.device_transport(lay, R)
+        E = np.asarray(tr.gather(jnp.asarray(B, jnp.float32)))
+        valid = np.asarray(gb.valid).reshape(-1)
+        np.testing.assert_allclose(E[:, valid], rho / (1 - rho), rtol=2e-3 + 2 * bound)
+    # sides: only the inside of the closed box
+    assert lay.timings["sides_reachable"] == 12
+
+
+def test_transfer_solver_converges_or_says_so(closed_room):
+    _, _, lay = closed_room
+    M = lay.num_patches
+    D = np.ones((M, 3))
+    B, err = tp._solve_exitance(np.full((M, 3), 0.5), lay.F.astype(np.float64), D)
+    assert err < 1e-7
+    res = np.abs(B - 0.5 * (D + lay.F @ B)).max()
+    assert res < 1e-6
+    with pytest.raises(tp.NumericalError, match="did not converge"):
+        tp._solve_exitance(np.full((M, 3), 1.0), lay.F.astype(np.float64), D, max_iter=50)
+    with pytest.raises(SceneError, match="max_reflectance"):
+        tp.TransportOptions(max_reflectance=1.0).check()
+
+
+# --------------------------------------------------------------------------- inverse radiosity
+
+RHO = {0: (0.55, 0.45, 0.35), 1: (0.80, 0.75, 0.70), 2: (0.30, 0.50, 0.70)}
+
+
+def l_scene():
+    """Ground, a back wall and a box in the corner: open geometry that bounces light."""
+    ground = quad([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]])
+    wall = quad([[-2, 2, 0], [2, 2, 0], [2, 2, 2.5], [-2, 2, 2.5]])
+    wall = (wall[0], wall[1][:, ::-1])  # facing -y, toward the camera
+    V, F, P = concat(ground, wall, box((-0.6, 0.6, 0), (0.4, 1.4, 0.9)))
+    cam = look_at_camera([2.5, -4.0, 2.6], [0.0, 0.8, 0.6], 64, 48, 55.0)
+    return V, F, P, cam
+
+
+LO = Lighting.create(ambient=[0.3, 0.35, 0.45], suns=[([0.5, -0.6, 0.7], [3.0, 2.9, 2.7], 0.0)])
+LN = Lighting.create(ambient=[0.25, 0.25, 0.3], suns=[([-0.6, -0.5, 0.5], [2.5, 2.2, 1.8], 0.0)],
+                     points=[([1.0, -0.8, 1.6], [3.0, 3.0, 2.5])])
+
+
+def forward(geom, gb, lay, lighting, opts, bounce=True):
+    """Our own forward model: pixels of part p show rho_p / pi (D + E), E from the true rho."""
+    H, W = gb.shape
+    d = bake(gb, geom, lighting, opts, sky=lay.pixel_sky)
+    samples = tp.Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
+    cnt = np.bincount(lay.sample_patch, minlength=lay.num_patches)
+    units = tp.sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), 1.0 / np.maximum(cnt, 1), lay.sky,
+                                 geom, lighting, opts.sun_samples, opts.seed)
+    Dm = np.einsum("lc,lm->mc", tp.light_weights(lighting), units)
+    R = np.array([RHO[int(p)] for p in lay.part])
+    B = np.einsum("cij,jc->ic", tp.operator(R, lay.F).astype(np.float64), Dm)
+    tr = tp.device_transport(lay, R)
+    E = np.asarray(tr.gather(jnp.asarray(B.T, jnp.float32))).T.reshape(H, W, 3) if bounce else 0.0
+    part = np.asarray(gb.part)
+    rho_px = np.stack([np.asarray(RHO[0]), *(np.asarray(RHO[k]) for k in (1, 2))])[np.maximum(part, 0)]
+    L = rho_px / np.pi * (np.asarray(d.irradiance) + E)
+    return np.where(np.asarray(gb.valid)[..., None], L, 0.2).astype(np.float32), d
+
+
+@pytest.fixture(scope="module")
+def world():
+    V, F, P, cam = l_scene()
+    geom, gb, lay = layout_of(V, F, P, cam)
+    opts = BakeOptions(sun_samples=1)
+    photo, d = forward(geom, gb, lay, LO, opts)
+    return geom, gb, lay, opts, photo, d, cam
+
+
+def build(world, photo=None, options=OPTS):
+    geom, gb, lay, opts, photo0, d, cam = world
+    photo = photo0 if photo is None else photo
+    H, W = gb.shape
+    ind, _, est = tp.build(gb, geom, float(cam.K[0, 0]), photo, LO, np.asarray(d.sun_terms).reshape(1, H * W),
+                           np.zeros((0, H * W)), opts, options, layout=lay)
+    return ind, est, Relighter.build(photo, gb, geom, with_indirect(d, ind))
+
+
+def test_reflectance_recovered_and_energy_conserved(world):
+    geom, gb, lay, opts, photo, d, cam = world
+    ind, est, _ = build(world)
+    R = np.array([RHO[int(p)] for p in lay.part])
+    # the photo was made by the model: the fixed point recovers every patch's reflectance,
+    # hidden patches through their part's median
+    assert est.visible > 50 and est.hidden > 10
+    np.testing.assert_allclose(est.reflectance, R, rtol=2e-3)
+    assert est.clamped == 0 and est.residual < 1e-6
+    # no patch reflects more than it receives
+    units = tp.sample_unit_terms(ind.transport.samples, ind.transport.sample_patch, np.asarray(ind.transport.inv_count),
+                                 lay.sky, geom, LO, 1, 0)
+    Dm = np.einsum("lc,lm->mc", tp.light_weights(LO), units)
+    received = Dm + lay.F.astype(np.float64) @ est.exitance
+    assert np.all(est.exitance <= received * (1 + 1e-6))
+    # the evidence auto reads: the photo shows exactly the bounce the model predicts
+    assert abs(est.bounce_slope - 1.0) < 0.05 and tp.decide(est)
+
+
+def test_original_lighting_returns_the_photo(world):
+    _, gb, *_ = world
+    _, _, r = build(world)
+    photo = world[4]
+    out = np.asarray(r(LO))
+    rel = np.asarray(r.reliable).reshape(out.shape[:2])
+    assert rel[np.asarray(gb.valid)].mean() > 0.95
+    np.testing.assert_allclose(out[rel], photo[rel], rtol=2e-6)
+
+
+def test_new_lighting_matches_the_forward_model(world):
+    geom, gb, lay, opts, *_ = world
+    _, _, r = build(world)
+    expected, _ = forward(geom, gb, lay, LN, opts)
+    out = np.asarray(r(LN))
+    rel = np.asarray(r.reliable).reshape(out.shape[:2])
+    np.testing.assert_allclose(out[rel], expected[rel], rtol=3e-3, atol=1e-6)
+    # without the transport the same relighting is visibly wrong (the test can fail)
+    direct = Relighter.build(world[4], gb, geom, bake(gb, geom, LO, opts, sky=lay.pixel_sky))
+    err = np.abs(np.asarray(direct(LN))[rel] - expected[rel]).mean() / expected[rel].mean()
+    assert err > 0.015  # 5x the tolerance above
+
+
+def test_intensity_only_change_reuses_cached_terms(world):
+    """A lighting whose lights did not move re-weights the cached unit terms; it must equal
+    the transport pass of the same lights computed afresh."""
+    _, _, r = build(world)
+    brighter = Lighting.create(ambient=[0.6, 0.5, 0.4], suns=[([0.5, -0.6, 0.7], [1.0, 2.0, 3.0], 0.0)])
+    moved_a_hair = Lighting.create(ambient=[0.6, 0.5, 0.4], suns=[([0.5, -0.6, 0.7 + 1e-7], [1.0, 2.0, 3.0], 0.0)])
+    a, b = np.asarray(r(brighter)), np.asarray(r(moved_a_hair))
+    np.testing.assert_allclose(a, b, rtol=2e-3, atol=1e-6)
+
+
+def test_gradients_through_the_transfer_match_finite_differences(world):
+    geom, gb, lay, opts, photo, d, cam = world
+    _, _, r = build(world)
+    H, W = gb.shape
+    w = jnp.asarray(np.random.default_rng(0).uniform(0, 1, (H, W, 3)), jnp.float32)
+
+    def f(x):
+        lt = Lighting(ambient=x[0:3], sun_direction=jnp.zeros((0, 3)), sun_irradiance=jnp.zeros((0, 3)),
+                      sun_angular_diameter_deg=jnp.zeros((0,)), point_position=x[None, 3:6],
+                      point_intensity=x[None, 6:9])
+        return jnp.sum(w * r(lt))
+
+    x0 = jnp.asarray([0.2, 0.25, 0.3, 1.0, -0.8, 1.6, 3.0, 2.8, 2.5], jnp.float32)
+    with jax.debug_nans(True):
+        g = np.asarray(jax.grad(f)(x0))
+    assert np.all(np.isfinite(g))
+    # the point light over open ground: no shadow edge moves, so the model is smooth in x
+    h = np.array([1e-2] * 3 + [2e-3] * 3 + [1e-2] * 3, np.float32)
+    fd = np.array([(float(f(x0.at[i].add(h[i]))) - float(f(x0.at[i].add(-h[i])))) / (2 * h[i]) for i in range(9)])
+    np.testing.assert_allclose(g, fd, rtol=2e-2, atol=2e-3 * np.abs(fd).max())
+
+
+def test_bright_photo_is_clamped_and_reported(world):
+    photo = world[4] * 4.0  # brighter than any reflectance below 1 allows
+    ind, est, r = build(world, photo)
+    assert est.clamped > 0 and ind.info["clamped_reflectances"] == est.clamped
+    assert float(np.max(est.reflectance)) <= OPTS.max_reflectance
+    assert np.all(np.isfinite(np.asarray(r(LN))))
+
+
+def test_auto_stays_off_where_nothing_bounces(world):
+    geom, gb, lay, opts, *_ = world
+    photo, _ = forward(geom, gb, lay, LO, opts, bounce=False)
+    _, est, _ = build(world, photo)
+    assert est.indirect_share > 0.05   # the transport predicts bounce light ...
+    assert abs(est.bounce_slope) < 0.2  # ... that the photo does not show
+    assert not tp.decide(est)
+
+
+# --------------------------------------------------------------------------- files and CLI
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory, world):
+    from test_cli import write_obj
+
+    geom, gb, lay, opts, photo, d, cam = world
+    V, F, P, _ = l_scene()
+    dd = tmp_path_factory.mktemp("ir_bundle")
+    write_obj(dd / "scene.obj", V, F, P, ["ground", "wall", "box"])
+    write_image(str(dd / "photo.exr"), photo)
+    lt = {"ambient": [0.3, 0.35, 0.45],
+          "lights": [{"type": "sun", "direction": [0.5, -0.6, 0.7], "irradiance": [3.0, 2.9, 2.7]}]}
+    scene = {"mesh": "scene.obj", "image": "photo.exr",
+             "camera": {"width": 64, "height": 48, "K": cam.K.tolist(), "world_to_camera": cam.world_to_camera.tolist()},
+             "lighting": lt}
+    (dd / "scene.yaml").write_text(yaml.safe_dump(scene))
+    (dd / "target.yaml").write_text(yaml.safe_dump({"ambient": [0.25, 0.25, 0.3], "lights": [
+        {"type": "sun", "direction": [-0.6, -0.5, 0.5], "irradiance": [2.5, 2.2, 1.8]}]}))
+    for name, refl in (("typo", {"gorund": [0.5, 0.5, 0.5]}), ("white", {"ground": [1.0, 0.5, 0.5]}),
+                       ("given", {"box": [0.3, 0.5, 0.7]})):
+        (dd / f"{name}.yaml").write_text(yaml.safe_dump(dict(scene, reflectance=refl)))
+    return dd
+
+
+@pytest.mark.parametrize("mode", ["on", "off", "auto"])
+def test_cli_interreflection_modes(bundle, tmp_path, capsys, mode):
+    out = tmp_path / f"{mode}.exr"
+    rc = main(["relight", str(bundle / "scene.yaml"), str(bundle / "target.yaml"), "-o", str(out),
+               "--sun-samples", "1", "--interreflection", mode])
+    assert rc == 0 and out.is_file()
+    said = capsys.readouterr().out
+    if mode == "off":
+        assert "interreflection on (" not in said and "interreflection off (" not in said
+    else:  # the photo was made with bounce light: auto must find it
+        assert f"interreflection on ({mode}" in said
+
+
+@pytest.mark.parametrize("name, needle", [("typo", "reflectance.gorund"), ("white", "[0, 1)")])
+def test_reflectance_key_bad_input(bundle, tmp_path, capfd, name, needle):
+    out = tmp_path / "x.exr"
+    rc = main(["relight", str(bundle / f"{name}.yaml"), str(bundle / "target.yaml"), "-o", str(out)])
+    err = capfd.readouterr().err
+    assert rc == 2 and needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_reflectance_key_reaches_the_transport(bundle):
+    from relightjax.pipeline import transport_options_of
+    from relightjax.scene import load_scene
+
+    sc = load_scene(bundle / "given.yaml")
+    o = transport_options_of(sc)
+    assert o.part_reflectance == ((sc.mesh.part_index("box"), (0.3, 0.5, 0.7)),)
+    assert load_scene(bundle / "scene.yaml").reflectance is None
