@@ -120,6 +120,23 @@ def test_session_render_encodes_the_frame(prep):
     s.close()
 
 
+def test_lights_equal_to_baked_ones_up_to_round_off_hit_the_cache(prep):
+    """The page sends the sun back through azimuth/elevation and JSON: within 1e-6 it must be the
+    baked sun exactly (the Relighter's cache matches bit-equal directions), further away not."""
+    from relightjax.view.session import parse_params
+
+    s = ViewSession(prep)
+    lo = prep.bake.lighting
+    assert np.array_equal(np.asarray(s._lighting.sun_direction), np.asarray(lo.sun_direction))
+    p = json.loads(json.dumps(s.params))
+    d = np.asarray(p["lighting"]["lights"][0]["direction"], float)
+    for eps, same in ((3e-7, True), (1e-4, False)):
+        p["lighting"]["lights"][0]["direction"] = (d + eps).tolist()
+        got = s.snap(parse_params(p)[0])
+        assert np.array_equal(np.asarray(got.sun_direction), np.asarray(lo.sun_direction)) == same, eps
+    s.close()
+
+
 # ------------------------------------------------------------------------------------ protocol
 def test_hello_then_first_frame(server):
     c = Client(server)

@@ -46,6 +46,7 @@ import time
 from typing import Callable
 
 import cv2
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -171,6 +172,7 @@ class ViewSession:
         self.shape = (int(H), int(W))
         lo = lighting if lighting is not None else prepared.bake.lighting
         self._lighting, self.params = parse_params({"lighting": lighting_to_yaml_dict(lo)})
+        self._lighting = self.snap(self._lighting)
         # frames: renders (jitted frame calls); jpeg / png: frames sent; png_dropped: lossless
         # frames overtaken by newer input before they were encoded
         self.stats = {"frames": 0, "jpeg": 0, "png": 0, "png_dropped": 0, "errors": 0, "messages": 0}
@@ -187,6 +189,28 @@ class ViewSession:
         self._gen = 0  # counts renders started: a lossless frame of an older one is dropped
         self._last_bgr = None
         self._encoder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="relightjax-view-png")
+
+    def snap(self, lighting: Lighting) -> Lighting:
+        """Lights equal to a baked light up to round-off (1e-6: the page's azimuth/elevation and
+        JSON round trips) get the baked light's exact values, so the Relighter reuses its cached
+        term (it matches exactly) instead of a full shadow pass per frame."""
+        lo = self.prepared.bake.lighting
+        d, a, p = (np.array(x, np.float32) for x in
+                   (lighting.sun_direction, lighting.sun_angular_diameter_deg, lighting.point_position))
+        do, ao, po = (np.asarray(x) for x in (lo.sun_direction, lo.sun_angular_diameter_deg, lo.point_position))
+        hit = False
+        for i in range(d.shape[0]):
+            near = np.flatnonzero((np.abs(do - d[i]).max(-1, initial=0) < 1e-6) & (np.abs(ao - a[i]) < 1e-6))
+            if near.size:
+                d[i], a[i], hit = do[near[0]], ao[near[0]], True
+        for j in range(p.shape[0]):
+            near = np.flatnonzero(np.abs(po - p[j]).max(-1, initial=0) < 1e-6 * max(1.0, float(np.abs(p[j]).max())))
+            if near.size:
+                p[j], hit = po[near[0]], True
+        if not hit:
+            return lighting
+        return eqx.tree_at(lambda L: (L.sun_direction, L.sun_angular_diameter_deg, L.point_position), lighting,
+                           (jnp.asarray(d), jnp.asarray(a), jnp.asarray(p)))
 
     # ------------------------------------------------------------------------------ frames
     def _frame_bgr(self, lighting: Lighting, params: dict) -> np.ndarray:
@@ -269,6 +293,7 @@ class ViewSession:
             kind, seq = msg["type"], msg.get("seq")
             if kind == "params":
                 lighting, params = parse_params(msg["params"])
+                lighting = self.snap(lighting)
                 with self._cond:
                     self._pending = (msg["seq"], lighting, params)  # replaces, never queues
                     self._last_input = time.monotonic()
