@@ -139,11 +139,13 @@ def main(argv=None) -> dict:
                 out["latency"][kind]["drag"]["input_events"] = args.drag_events
                 # the peer: the session alone, on the page's last parameters
                 lighting, params = parse_params(page.evaluate("window.relightViewer.params()"))
+                lighting = session.snap(lighting)  # as the session does with every page message
                 ts = []
                 for i in range(args.samples):
                     if kind == "sun_moved":  # a new direction each call, as on the page
                         params["lighting"]["lights"][0]["direction"][0] += 1e-4 * (i + 1)
                         lighting, params = parse_params(params)
+                        lighting = session.snap(lighting)
                     t = time.perf_counter()
                     _, _, tm = session.render(lighting, params, lossless=False)
                     ts.append((time.perf_counter() - t) * 1e3)

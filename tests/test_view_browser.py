@@ -90,7 +90,7 @@ def canvas_rgb(pg) -> np.ndarray:
 def session_rgb(server, pg) -> np.ndarray:
     """What the session renders for the page's current parameters (the oracle of the canvas)."""
     lighting, params = _parse(pg.evaluate("window.relightViewer.params()"))
-    rgb, _, _ = server.session.render(lighting, params, lossless=True)
+    rgb, _, _ = server.session.render(server.session.snap(lighting), params, lossless=True)
     return rgb.astype(int)
 
 
@@ -269,3 +269,64 @@ def test_save_lighting_and_image_are_downloads(page, tmp_path):
     img = cv2.imread(dl.value.path())
     assert img.shape == (480, 640, 3)
     assert np.abs(img[..., ::-1].astype(int) - canvas_rgb(page)).max() <= 1
+
+
+def test_the_widget_front_end_draws_the_sessions_frames(browser, prep):
+    """The anywidget path of viewer.js (its default export) in chromium, with a stand-in for the
+    notebook's widget model: ``model.send`` and ``msg:custom`` relayed to a real
+    ``relightjax.view.Viewer`` in this process (not a Jupyter kernel: that comm is not tested)."""
+    import base64 as b64
+    import json
+    import queue
+
+    pytest.importorskip("anywidget")
+    from relightjax.view import Viewer
+
+    v = Viewer(prep)
+    outbox: queue.Queue = queue.Queue()
+    v.send = lambda content, buffers=None: outbox.put(
+        [content, [b64.b64encode(bytes(b)).decode() for b in (buffers or [])]])
+    ctx = browser.new_context(viewport={"width": 1280, "height": 720})
+    pg = ctx.new_page()
+    try:
+        pg.route("http://widget.test/", lambda r: r.fulfill(content_type="text/html", body=WIDGET_PAGE))
+        pg.route("http://widget.test/viewer.js",
+                 lambda r: r.fulfill(content_type="text/javascript", body=open(v._esm).read()
+                                     if os.path.exists(str(v._esm)) else str(v._esm)))
+        pg.expose_function("pySend", lambda text: v._on_msg(v, json.loads(text), []))
+
+        def poll():
+            items = []
+            while not outbox.empty():
+                items.append(outbox.get())
+            return json.dumps(items)
+
+        pg.expose_function("pyPoll", poll)
+        pg.goto("http://widget.test/")
+        pg.wait_for_function("window.relightViewer && window.relightViewer.framesPainted > 0", timeout=TIMEOUT_MS)
+        wait_lossless(pg)
+        s0 = last_seq(pg)
+        set_slider(pg, "sun-intensity", 1.0, 0)
+        wait_lossless(pg, s0)
+        lighting, params = _parse(pg.evaluate("window.relightViewer.params()"))
+        want, _, _ = v.session.render(v.session.snap(lighting), params, lossless=True)
+        assert np.abs(canvas_rgb(pg) - want.astype(int)).max() <= 1
+        assert v.session.params["lighting"]["lights"][0]["irradiance"] == pytest.approx([1.0, 2.9 / 3, 0.9],
+                                                                                          rel=1e-5)
+    finally:
+        ctx.close()
+        v.close()
+
+
+WIDGET_PAGE = """<!doctype html><html><body><div id="app"></div><script type="module">
+const listeners = [];
+const model = { on(ev, cb) { if (ev === "msg:custom") listeners.push(cb); },
+                off(ev, cb) { const i = listeners.indexOf(cb); if (i >= 0) listeners.splice(i, 1); },
+                send(msg) { window.pySend(JSON.stringify(msg)); } };
+const mod = await import("./viewer.js");
+mod.default.render({ model, el: document.getElementById("app") });
+const unb64 = (s) => { const u = Uint8Array.from(atob(s), (c) => c.charCodeAt(0)); return new DataView(u.buffer); };
+setInterval(async () => {
+  for (const [msg, bufs] of JSON.parse(await window.pyPoll())) listeners.forEach((cb) => cb(msg, bufs.map(unb64)));
+}, 5);
+</script></body></html>"""
