@@ -164,7 +164,7 @@ class ViewServer:
                     if self._client is None or self._client[0] is not websocket:
                         continue  # taken over: ignore until the close handshake ends
                     data = msg.get("text") if msg.get("text") is not None else msg.get("bytes")
-                    await asyncio.to_thread(self.session.receive, data)
+                    self.session.receive(data)  # cheap (parse, validate, hand over): no thread hop
             except WebSocketDisconnect:
                 pass
             finally:

@@ -306,10 +306,9 @@ class ViewSession:
                     self._cond.notify_all()
             elif kind == "stats":
                 self._reply({"type": "stats", **self.stats})
-            elif kind == "save_lighting":
-                self._save_lighting()
-            elif kind == "save_image":
-                self._save_image()
+            elif kind in ("save_lighting", "save_image"):
+                # off the caller's thread (the server's event loop): a save renders and encodes
+                self._encoder.submit(self._save, kind)
         except MessageError as e:
             self.stats["errors"] += 1
             self._reply({"type": "error", "message": str(e), **({"seq": seq} if seq is not None else {})})
@@ -333,6 +332,13 @@ class ViewSession:
         with open(path, "xb") as fh:  # a name the session made: never overwrite
             fh.write(data)
         self._reply({"type": "saved", "name": name})
+
+    def _save(self, kind: str) -> None:
+        try:
+            self._save_lighting() if kind == "save_lighting" else self._save_image()
+        except Exception as e:  # noqa: BLE001 - reported to the page
+            self.stats["errors"] += 1
+            self._reply({"type": "error", "message": f"saving failed: {type(e).__name__}: {e}"})
 
     def _save_lighting(self) -> None:
         """The current lighting as a lighting file that ``relightjax relight`` reads."""
