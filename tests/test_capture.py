@@ -154,7 +154,11 @@ def test_cli_writes_a_scene_bundle(gt, tmp_path, capsys):
     assert len(rep["points"]) == rep["points_used"] + rep["outliers"] >= 18
     rms = np.sqrt(np.mean([p["error_px"] ** 2 for p in rep["points"] if p["inlier"]]))
     assert abs(rms - rep["rms_px"]) < 1e-3 and rep["rms_px"] < 0.5
-    assert rep["opencv"]["rms_px"] >= rep["rms_px"] - 1e-3
+    # refined on the edges by default: the points fit a little worse than their own least squares
+    # (OpenCV's), the mesh much better (tests/test_capture_edges.py)
+    ref = rep["refine"]
+    assert ref["mode"] == "edges" and ref["kept"] and ref["edge_samples_used"] > 1000
+    assert rep["opencv"]["rms_px"] <= rep["rms_px"] < rep["opencv"]["rms_px"] + 0.1
     ov = cv2.imread(str(tmp_path / "bundle" / "scene.overlay.png"))
     assert ov.shape == gt["bgr"].shape and np.abs(ov.astype(int) - gt["bgr"]).max() > 100
 

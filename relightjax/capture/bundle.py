@@ -34,7 +34,9 @@ _LINEAR_EXTS = (".exr", ".hdr", ".pfm")
 class CalibrationResult:
     """``scene`` (the scene.yaml mapping, paths relative to ``scene_path``), ``report`` (JSON-ready),
     ``overlay (h, w, 3) uint8`` BGR, ``pose`` (:class:`~relightjax.capture.pose.Pose`),
-    ``peer`` (OpenCV's pose on the same points), ``detections`` (or None for clicked points)."""
+    ``peer`` (OpenCV's pose on the same points), ``detections`` (or None for clicked points),
+    ``marker_pose`` (the pose from the points alone, before ``--refine edges``; ``pose`` when not
+    refined), ``edges`` (:class:`~relightjax.capture.edges.EdgeRefinement` or None)."""
 
     scene: dict
     report: dict
@@ -42,6 +44,8 @@ class CalibrationResult:
     pose: object
     peer: object
     detections: object
+    marker_pose: object = None
+    edges: object = None
 
 
 def read_photo_u8(path) -> np.ndarray:
@@ -90,17 +94,24 @@ def _relpath(target, scene_path) -> str:
 
 def calibrate_photo(photo, mesh, scene_path, *, markers=None, points=None, intrinsics=None, focal_mm=None,
                     sensor_width_mm=None, use_exif: bool = True, ransac: bool = True, lighting=None,
-                    card_parts=(), card_albedo=None, overlay_width: int = 2048) -> CalibrationResult:
+                    card_parts=(), card_albedo=None, overlay_width: int = 2048,
+                    refine: str = "edges") -> CalibrationResult:
     """Calibrate the camera of ``photo`` against ``mesh`` from ``markers`` (MARKERS.yaml) or
     ``points`` (POINTS.yaml / .csv); ``scene_path`` is where the scene.yaml will go (its paths are
     made relative to it). Intrinsics: ``intrinsics`` (INTRINSICS.yaml), else ``focal_mm`` and
     ``sensor_width_mm``, else the photo's EXIF (``use_exif``), else estimated. ``lighting``: a
     LIGHTING.yaml copied into the scene; ``card_parts`` / ``card_albedo``: its ``calibration``.
+    ``refine``: ``"edges"`` refines the pose (and an estimated focal length) on the mesh's visible
+    edges against the photo's, the points' pose as the start and prior
+    (:func:`relightjax.capture.edges.refine_on_edges`; kept only when the points still fit it);
+    ``"none"``: the points' pose as it is.
 
     Raises :class:`SceneError` (one sentence) for bad input and for a photo that cannot calibrate
     (too few markers found: how many were found and how many are needed)."""
     from ..mesh import load_mesh
 
+    if refine not in ("edges", "none"):
+        raise SceneError(f"expected --refine edges or none, got {refine!r}", key="--refine")
     if (markers is None) == (points is None):
         raise SceneError("give exactly one of --markers MARKERS.yaml or --points POINTS.yaml", key="--markers")
     timing = {}
@@ -158,21 +169,36 @@ def calibrate_photo(photo, mesh, scene_path, *, markers=None, points=None, intri
     t0 = time.perf_counter()
     pose = _pose.solve_pose(world, pixel, W, H, intr, ransac=ransac)
     timing["pose"] = time.perf_counter() - t0
+    import cv2
+
+    from ..camera import Camera
+    from . import edges as _edges
+
+    gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    marker_pose, edge_info, edge_note = pose, None, None
+    t0 = time.perf_counter()
+    # one depth buffer, from the points' pose: the edges' visibility for the refinement and the overlay
+    cam0 = Camera(K=pose.K, R=pose.R, t=pose.t, width=W, height=H, dist=pose.dist)
+    depth = _edges._depth_buffer(m, cam0, _edges.RASTER_PIXELS)[0]
+    timing["visibility"] = time.perf_counter() - t0
+    if refine == "edges":
+        t0 = time.perf_counter()
+        refined, edge_info = _edges.refine_on_edges(gray, m, pose, world, pixel, depth=depth)
+        edge_note = _edges.accept(pose, refined, edge_info)
+        if edge_note is None:
+            pose = refined
+        timing["refine_edges"] = time.perf_counter() - t0
     try:
         peer = _pose.opencv_pose(world, pixel, W, H, intr)
     except Exception:  # noqa: BLE001 - the peer is for the report only
         peer = None
     source = intr.source if intr is not None else "estimated (focal length; principal point at the centre, no distortion)"
 
-    from ..camera import Camera
-
     cam = Camera(K=pose.K, R=pose.R, t=pose.t, width=W, height=H, dist=pose.dist)
     t0 = time.perf_counter()
-    import cv2
-
     reproj = cv2.projectPoints(world, cv2.Rodrigues(pose.R)[0], pose.t, pose.K,
                                pose.dist if pose.dist.size else None)[0].reshape(-1, 2)
-    fig = _report.overlay(bgr, m, cam, pixel, reproj, max_width=overlay_width)
+    fig = _report.overlay(bgr, m, cam, pixel, reproj, max_width=overlay_width, depth=depth)
     timing["overlay"] = time.perf_counter() - t0
 
     camera = {"width": int(W), "height": int(H), "K": pose.K.tolist(), "world_to_camera": pose.world_to_camera.tolist()}
@@ -187,7 +213,8 @@ def calibrate_photo(photo, mesh, scene_path, *, markers=None, points=None, intri
             scene["calibration"]["albedo"] = [float(x) for x in card_albedo]
     rep = _report.report(pose, peer, det, labels, world, pixel, source, photo=os.fspath(photo), mesh=os.fspath(mesh),
                          width=W, height=H, markers=spec, timing=timing)
-    return CalibrationResult(scene, rep, fig, pose, peer, det)
+    rep["refine"] = _report.refine_report(refine, marker_pose, pose, edge_info, edge_note)
+    return CalibrationResult(scene, rep, fig, pose, peer, det, marker_pose, edge_info)
 
 
 def write_outputs(result: CalibrationResult, scene_path, report_path=None, overlay_path=None) -> None:

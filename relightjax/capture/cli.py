@@ -34,13 +34,22 @@ def cmd_calibrate(args) -> int:
                           intrinsics=args.intrinsics, focal_mm=args.focal_mm, sensor_width_mm=args.sensor_width_mm,
                           use_exif=not args.no_exif, ransac=not args.no_ransac, lighting=args.lighting,
                           card_parts=tuple(args.card or ()), card_albedo=args.card_albedo,
-                          overlay_width=args.overlay_width)
+                          overlay_width=args.overlay_width, refine=args.refine)
     write_outputs(res, out, report, overlay)
     r = res.report
     peer = r.get("opencv", {}).get("rms_px")
     print(f"wrote {out}, {report}, {overlay}: {r['points_used']} points, RMS reprojection {r['rms_px']:.3f} px"
           + (f" (OpenCV {peer:.3f} px)" if peer is not None else "")
           + f", f = {r['intrinsics']['K'][0][0]:.1f} px ({r['intrinsics']['source']})")
+    ref = r.get("refine", {})
+    if ref.get("mode") == "edges":
+        if ref.get("kept"):
+            print(f"refined on the mesh's edges: {ref['edge_samples_used']} of {ref['edge_samples']} visible edge "
+                  f"samples, {ref['edge_rms_px']:.3f} px from the photo's edges; points RMS "
+                  f"{ref['points_rms_before_px']:.3f} -> {ref['points_rms_after_px']:.3f} px, edges moved "
+                  f"{ref['moved_px']:.3f} px")
+        else:
+            print(f"edge refinement not kept: {ref.get('rejected')}")
     return 0
 
 
@@ -81,6 +90,9 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--sensor-width-mm", type=float, help="sensor width in mm (with --focal-mm)")
     p.add_argument("--no-exif", action="store_true", help="estimate the focal length even when EXIF gives it")
     p.add_argument("--no-ransac", action="store_true", help="use every point (no RANSAC outlier rejection)")
+    p.add_argument("--refine", choices=("edges", "none"), default="edges",
+                   help="edges (default): refine the pose (and an estimated focal length) on the mesh's visible "
+                        "edges against the photo's, the points as the prior; none: the points' pose only")
     p.add_argument("--lighting", help="LIGHTING.yaml to copy into the scene as its original lighting")
     p.add_argument("--card", nargs="+", metavar="PART", help="mesh parts of the calibration card (scene 'calibration')")
     p.add_argument("--card-albedo", type=float, nargs=3, metavar=("R", "G", "B"), help="the card's albedo")

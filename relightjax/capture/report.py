@@ -1,10 +1,12 @@
 """What a calibration is checked by: the JSON report and the overlay figure.
 
 :func:`report` is the JSON-ready dict (per-point and RMS reprojection error, the markers found,
-where the intrinsics came from, OpenCV's answer beside ours). :func:`overlay` draws the mesh's
-feature edges (creases sharper than ``crease_deg`` and open boundaries; every edge, hidden ones
-too) projected with the calibrated camera over the photo, the detected points (green) and their
-reprojections (red), so a person sees at a glance whether the model sits on the picture.
+where the intrinsics came from, OpenCV's answer beside ours, what the edge refinement did).
+:func:`overlay` draws the mesh's feature edges (creases sharper than ``crease_deg``, open
+boundaries and the contour) that the calibrated camera sees - visibility from the rasteriser's
+depth buffer (:func:`relightjax.capture.edges.visible_edge_samples`), hidden edges are not drawn -
+over the photo, the detected points (green) and their reprojections (red), so a person sees at a
+glance whether the model sits on the picture.
 :func:`feature_edges` and :func:`vertex_reprojection_rms` are the pieces the tests reuse.
 """
 
@@ -12,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["report", "overlay", "feature_edges", "vertex_reprojection_rms"]
+__all__ = ["report", "overlay", "feature_edges", "vertex_reprojection_rms", "refine_report"]
 
 
 def feature_edges(vertices, faces, crease_deg: float = 20.0) -> np.ndarray:
@@ -71,22 +73,26 @@ def _project_segments(seg, camera, near: float, pieces: int):
 
 
 def overlay(photo_bgr: np.ndarray, mesh, camera, pixel=None, reprojected=None, *, crease_deg: float = 20.0,
-            max_width: int = 2048) -> np.ndarray:
+            max_width: int = 2048, depth=None, hidden: bool = False) -> np.ndarray:
     """The overlay figure ``(h, w, 3) uint8`` BGR: ``photo_bgr`` (8-bit, as displayed) reduced to
-    at most ``max_width`` columns, the mesh's feature edges in yellow, ``pixel (N, 2)`` detected
-    points as green circles and ``reprojected (N, 2)`` as red crosses (full-size pixel units)."""
+    at most ``max_width`` columns, the mesh's visible feature edges in yellow, ``pixel (N, 2)``
+    detected points as green circles and ``reprojected (N, 2)`` as red crosses (full-size pixel
+    units). ``depth``: a depth buffer of the mesh for ``camera``
+    (:func:`relightjax.capture.edges._depth_buffer`; else rasterised here); ``hidden``: draw the
+    hidden edges too (every feature edge, no rasterisation)."""
     import cv2
+
+    from .edges import visible_edge_samples
 
     H, W = photo_bgr.shape[:2]
     s = min(1.0, max_width / W)
     img = photo_bgr if s == 1.0 else cv2.resize(photo_bgr, (round(W * s), round(H * s)), interpolation=cv2.INTER_AREA)
     img = np.ascontiguousarray(img.copy())
     thick = max(1, round(img.shape[1] / 1000))
-    seg = feature_edges(mesh.vertices, mesh.faces, crease_deg)
-    near = 1e-6 * max(1.0, float(np.abs(mesh.vertices).max()))
     SH = 4  # cv2's fixed-point shift: 1/16 px end points
     rect = (0, 0, img.shape[1], img.shape[0])
-    for line in _project_segments(seg, camera, near, 16):
+
+    def draw(line):
         q = ((line + 0.5) * s - 0.5) * (1 << SH)
         q = np.clip(q, -(1 << 28), 1 << 28).round().astype(np.int64)
         for p0, p1 in zip(q[:-1], q[1:]):
@@ -94,6 +100,22 @@ def overlay(photo_bgr: np.ndarray, mesh, camera, pixel=None, reprojected=None, *
                                       tuple(int(x) for x in p0), tuple(int(x) for x in p1))
             if ok:
                 cv2.line(img, c0, c1, (0, 230, 255), thick, cv2.LINE_AA, SH)
+
+    if hidden:
+        seg = feature_edges(mesh.vertices, mesh.faces, crease_deg)
+        near = 1e-6 * max(1.0, float(np.abs(mesh.vertices).max()))
+        for line in _project_segments(seg, camera, near, 16):
+            draw(line)
+    else:
+        # samples one overlay pixel apart; consecutive visible samples of one edge are joined
+        smp = visible_edge_samples(mesh, camera, step_px=1.0 / s, crease_deg=crease_deg, depth=depth)
+        if len(smp.world):
+            from .edges import _project
+
+            q = _project(smp.world, camera)
+            join = smp.visible[:-1] & smp.visible[1:] & (smp.edge[:-1] == smp.edge[1:])
+            for i in np.nonzero(join)[0]:
+                draw(q[i:i + 2])
     r = max(3, 3 * thick)
     for pts, colour, cross in ((pixel, (60, 220, 60), False), (reprojected, (40, 40, 255), True)):
         if pts is None:
@@ -163,4 +185,21 @@ def report(pose, peer, detections, labels, world, pixel, intrinsics_source: str,
                          "world_to_camera": peer.world_to_camera.tolist()}
     if timing is not None:
         out["timing_s"] = {k: round(float(v), 4) for k, v in timing.items()}
+    return out
+
+
+def refine_report(mode: str, before, after, info, note) -> dict:
+    """The report's ``refine`` block: the mode, and for ``edges`` how many visible edge samples
+    were used, their RMS distance to the photo's edges, the points' RMS before and after, how far
+    the refinement moved the edges' projections and whether it was kept (``rejected``: why not)."""
+    out = {"mode": mode}
+    if mode == "edges" and info is not None:
+        out.update({"kept": note is None, "edge_samples": int(info.samples), "edge_samples_used": int(info.used),
+                    "edge_rms_px": round(float(info.edge_rms_px), 4) if np.isfinite(info.edge_rms_px) else None,
+                    "points_rms_before_px": round(float(before.rms), 4),
+                    "points_rms_after_px": round(float(info.points_rms_px), 4),
+                    "moved_px": round(float(info.moved_px), 4), "rounds": int(info.rounds),
+                    "focal_px_before": round(float(before.K[0, 0]), 3), "focal_px_after": round(float(after.K[0, 0]), 3)})
+        if note is not None:
+            out["rejected"] = note
     return out
