@@ -5,7 +5,9 @@
 
 Renders the ground truth of one target lighting (``sun_moved``) with Mitsuba (cached in the
 output folder), calibrates the stored test photo (tests/data/capture) from the board and wall
-markers with the focal length estimated and with it given, relights the photo with each camera
+markers with the focal length estimated and with it given, each from the points alone
+(``--refine none``) and refined on the mesh's edges (``--refine edges``, the default), relights the
+photo with each camera
 and with the true camera (original lighting given), and prints the PSNR of each against the
 ground truth as JSON. The photo is the 8-bit sRGB one a user would have.
 """
@@ -62,7 +64,10 @@ def main() -> None:
         yaml.safe_dump({"K": c.K().tolist(), "width": c.width, "height": c.height}, fh)
     original = rm._check_lighting(desc.original)
     cams = {"true": None}
-    for name, kw in (("focal_estimated", {}), ("K_given", {"intrinsics": os.path.join(out, "K.yaml")})):
+    for name, kw in (("focal_estimated", {}), ("K_given", {"intrinsics": os.path.join(out, "K.yaml")}),
+                     ("focal_estimated_edges", {"refine": "edges"}),
+                     ("K_given_edges", {"intrinsics": os.path.join(out, "K.yaml"), "refine": "edges"})):
+        kw.setdefault("refine", "none")
         path = os.path.join(out, f"scene_{name}.yaml")
         res = bundle.calibrate_photo(os.path.join(out, "photo.png"), os.path.join(out, "scene.glb"), path,
                                      markers=os.path.join(out, "markers.yaml"), lighting=None, **kw)
@@ -85,7 +90,7 @@ def main() -> None:
         mask = np.all(np.isfinite(relit), -1)
         result[name] = {"psnr_db": round(psnr(relit, gt, mask), 3), "seconds": round(time.perf_counter() - t0, 1),
                         "focal_px": round(float(scene.camera.K[0, 0]), 2)}
-    for name in ("focal_estimated", "K_given"):
+    for name in ("focal_estimated", "K_given", "focal_estimated_edges", "K_given_edges"):
         result[name]["db_vs_true_camera"] = round(result[name]["psnr_db"] - result["true"]["psnr_db"], 3)
     print(json.dumps(result, indent=1))
     with open(os.path.join(out, "result.json"), "w") as fh:

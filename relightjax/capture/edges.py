@@ -238,7 +238,7 @@ def edge_search(gray, pts, normals, radius: float, step: float = 0.25, smooth_px
     pad = int(np.ceil(3 * smooth_px / step)) + 1
     offs = np.arange(-k - pad, k + pad + 1) * step
     c = pts[:, None, :] + offs[None, :, None] * normals[:, None, :]
-    prof = cv2.remap(gray, c[..., 0].astype(np.float32), c[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+    prof = cv2.remap(gray, c[..., 0].astype(np.float32), c[..., 1].astype(np.float32), cv2.INTER_CUBIC,
                      borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
     if smooth_px > 0:
         sg = smooth_px / step
@@ -428,14 +428,16 @@ def refine_on_edges(photo_gray, mesh, pose, world, pixel, *, focal: bool | None 
 
 def accept(before, after, info: EdgeRefinement, min_used: int = 50) -> str | None:
     """Why the edge refinement ``after`` of ``before`` is not kept (one sentence), or None: too few
-    edge samples found their edge in the photo (``min_used``), or the marker points no longer fit
-    (their RMS above three times the prior's scale plus 0.2 px: the mesh or the photo's edges
-    disagree with the markers)."""
+    edge samples found their edge in the photo (``min_used``), or the marker points no longer fit:
+    their mean squared error grew by more than four times the prior's variance
+    (``rms_after^2 > rms_before^2 + 4 s_m^2``, two prior sigmas per point), which is what a mesh
+    off the markers' frame by a pixel or two does (the edges pull the camera onto the mesh)."""
     if info.used < min_used:
         return (f"only {info.used} of {info.samples} visible mesh-edge samples found an edge in the photo "
                 f"(at least {min_used} needed); the points' pose is kept")
-    bound = 3.0 * info.sigma_points_px + 0.2
+    bound = float(np.sqrt(before.rms ** 2 + 4 * info.sigma_points_px ** 2))
     if not np.isfinite(after.rms) or after.rms > bound:
-        return (f"the points' RMS reprojection error rose from {before.rms:.3f} to {after.rms:.3f} px "
-                f"(above {bound:.3f}) on the edges; the points' pose is kept")
+        return (f"the mesh's edges and the points disagree (on the edges the points' RMS reprojection error "
+                f"rises from {before.rms:.3f} to {after.rms:.3f} px, above {bound:.3f}: is the mesh in the "
+                f"markers' frame?); the points' pose is kept")
     return None
