@@ -194,8 +194,9 @@ class ViewServer:
     def _uvicorn(self):
         import uvicorn
 
+        # no permessage-deflate: zlib over every JPEG frame (incompressible) cost ~10 ms a round trip
         config = uvicorn.Config(self.app, log_level="warning", ws_max_size=1 << 20, lifespan="off",
-                                ws_ping_interval=None)
+                                ws_ping_interval=None, ws_per_message_deflate=False)
         return uvicorn.Server(config)
 
     def serve_forever(self) -> None:

@@ -188,6 +188,7 @@ class ViewSession:
         self._saves = 0
         self._gen = 0  # counts renders started: a lossless frame of an older one is dropped
         self._last_bgr = None
+        self._pending_t = None
         self._encoder = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="relightjax-view-png")
 
     def snap(self, lighting: Lighting) -> Lighting:
@@ -297,6 +298,7 @@ class ViewSession:
                 with self._cond:
                     self._pending = (msg["seq"], lighting, params)  # replaces, never queues
                     self._last_input = time.monotonic()
+                    self._pending_t = time.perf_counter()
                     self._cond.notify_all()
             elif kind == "ack":
                 with self._cond:
@@ -397,12 +399,15 @@ class ViewSession:
                 continue
             with self._cond:
                 self._gen += 1
+                t_in = self._pending_t
             try:
                 t0 = time.perf_counter()
                 bgr = self._frame_bgr(lighting, params)
                 t1 = time.perf_counter()
                 data = self._encode(bgr, lossless=False)
-                times = {"render_ms": (t1 - t0) * 1e3, "encode_ms": (time.perf_counter() - t1) * 1e3}
+                # wait_ms: from the message's arrival to the start of its render
+                times = {"render_ms": (t1 - t0) * 1e3, "encode_ms": (time.perf_counter() - t1) * 1e3,
+                         "wait_ms": max(0.0, (t0 - t_in) * 1e3) if t_in is not None else 0.0}
             except Exception as e:  # noqa: BLE001 - reported to the page, the loop goes on
                 self.stats["errors"] += 1
                 self._reply({"type": "error", "message": f"rendering failed: {type(e).__name__}: {e}", "seq": seq})
