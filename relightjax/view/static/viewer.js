@@ -6,7 +6,8 @@
 // {type: "frame", seq, format, ...} + the encoded image, which the page acknowledges with
 // {type: "ack", seq} once painted. The page keeps at most one params message outstanding: input
 // that arrives meanwhile only marks the newest state dirty, and it is sent when the frame of the
-// previous one arrives. So a burst of input costs at most two renders.
+// previous one arrives (before it is decoded, so the next render overlaps the decode and draw).
+// So a burst of input costs at most two renders.
 //
 // The page's own input-to-paint timer: for every frame, the time from the first input event
 // folded into its params to the end of drawImage ("paint") and to the next animation frame
@@ -81,7 +82,7 @@ export function createViewer(el, transport) {
     lastFrame: null, errors: [], downloads: [], saved: [], connected: false, closed: null };
   let cam = null, W = 0, H = 0;
   let state = null; // {ambient: {colour, intensity}, lights: [...], mode, exposure, selected}
-  let seq = 0, outstanding = null, dirty = false, firstInput = null;
+  let seq = 0, outstanding = null, dirty = false, firstInput = null, undrawn = 0;
   const inputTimes = new Map();
   let drawing = Promise.resolve();
 
@@ -143,7 +144,8 @@ export function createViewer(el, transport) {
     transport.send({ type: "params", seq, params: toParams() });
   }
   api.input = changed; // for scripted input (benchmarks)
-  api.busy = () => outstanding !== null || dirty; // params sent or pending whose frame is not painted
+  // params pending, sent without a frame yet, or frames received and not yet painted
+  api.busy = () => outstanding !== null || dirty || undrawn > 0;
 
   // -- receiving ---------------------------------------------------------------------------------
   function onMessage(msg, bytes) {
@@ -157,7 +159,10 @@ export function createViewer(el, transport) {
       if (seq > 0) { dirty = true; trySend(); }
     } else if (msg.type === "frame") {
       const tRecv = performance.now();
+      // the newest input goes out now, so the next render overlaps this frame's decode and draw
+      if (outstanding !== null && msg.seq >= outstanding) { outstanding = null; trySend(); }
       const blob = new Blob([bytes], { type: msg.format === "png" ? "image/png" : "image/jpeg" });
+      undrawn += 1;
       drawing = drawing.then(() => createImageBitmap(blob)).then((bmp) => {
         ctx.drawImage(bmp, 0, 0);
         bmp.close();
@@ -179,10 +184,8 @@ export function createViewer(el, transport) {
         api.framesByFormat[msg.format] = (api.framesByFormat[msg.format] || 0) + 1;
         api.lastFrame = msg;
         transport.send({ type: "ack", seq: msg.seq });
-        if (outstanding !== null && msg.seq >= outstanding) outstanding = null;
         showStatus();
-        trySend();
-      }).catch((e) => showError(`could not draw a frame: ${e}`));
+      }).catch((e) => showError(`could not draw a frame: ${e}`)).finally(() => { undrawn -= 1; });
     } else if (msg.type === "error") {
       showError(msg.message);
       if (msg.seq !== undefined && outstanding !== null && msg.seq >= outstanding) { outstanding = null; trySend(); }
