@@ -8,7 +8,9 @@ the true camera's homography, with sensor noise, saved as a JPEG (q90), and a me
 sheet and a box beside it). Timed, warm (after imports) and as a fresh CLI process:
 
 - ours: the whole command (read the JPEG, detect on a ~3 MP copy, refine the corners at full
-  size, RANSAC + LM, overlay, write scene.yaml + report + overlay PNG);
+  size, RANSAC + LM, the mesh's visibility (rasterised at 0.5 MP), the refinement on its edges,
+  overlay, write scene.yaml + report + overlay PNG); as a fresh process also with
+  ``--refine none``, wall and CPU seconds (the machine's load average beside them);
 - OpenCV, in the same run: ``cv2.imread`` + ``CharucoDetector.detectBoard`` on the full-size
   image + ``solvePnP`` + ``solvePnPRefineLM`` (detection and pose only, no outputs).
 
@@ -131,12 +133,20 @@ def main() -> None:
             t0 = time.perf_counter()
             obj, cc, cam_cv = opencv()
             t_cv.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        r = subprocess.run([sys.executable, "-m", "relightjax.cli", "calibrate", photo, "--mesh",
-                            os.path.join(tmp, "mesh.glb"), "--markers", os.path.join(tmp, "markers.yaml"),
-                            "-o", out], capture_output=True, text=True)
-        t_cli = time.perf_counter() - t0
-        assert r.returncode == 0, r.stderr
+        import resource
+
+        t_cli, cpu_cli = {}, {}
+        for mode in ("edges", "none"):
+            c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            r = subprocess.run([sys.executable, "-m", "relightjax.cli", "calibrate", photo, "--mesh",
+                                os.path.join(tmp, "mesh.glb"), "--markers", os.path.join(tmp, "markers.yaml"),
+                                "--refine", mode, "-o", out], capture_output=True, text=True)
+            t_cli[mode] = round(time.perf_counter() - t0, 3)
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu_cli[mode] = round(c1.ru_utime - c0.ru_utime + c1.ru_stime - c0.ru_stime, 3)
+            assert r.returncode == 0, r.stderr
+        load = os.getloadavg()[0]
         # K is known to the peer; ours estimated the focal length from the board: also run ours with K
         from relightjax.capture import inputs, markers, pose
 
@@ -151,7 +161,8 @@ def main() -> None:
             "cpu_count": os.cpu_count(), "repeats": args.repeats,
             "ours_s": {"median": round(float(np.median(t_ours)), 3), "all": [round(x, 3) for x in t_ours],
                        "stages": res.report["timing_s"]},
-            "ours_cli_process_s": round(t_cli, 3),
+            "ours_cli_process_s": t_cli, "ours_cli_process_cpu_s": cpu_cli, "load_average_1min": round(load, 2),
+            "refine": res.report.get("refine"),
             "opencv_full_res_detect_and_pnp_s": {"median": round(float(np.median(t_cv)), 3)},
             "corners": {"ours": det.n, "opencv": int(len(cc))},
             "corner_rms_px": {"ours": round(float(np.sqrt(np.mean(np.sum((det.pixel - proj) ** 2, 1)))), 4),
