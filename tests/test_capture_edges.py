@@ -132,7 +132,8 @@ def test_visible_samples_drop_hidden_edges(gt):
     # the back vertical edge of the pillar (x = -1.8, y = 1.8) is hidden by the pillar itself;
     # its front vertical edge (x = -1.4, y = 1.4) is seen
     def on(x, y):
-        return (np.abs(s.world[:, 0] - x) < 1e-6) & (np.abs(s.world[:, 1] - y) < 1e-6) & (s.world[:, 2] > 0.1) & (s.world[:, 2] < 1.9)
+        w = s.world
+        return (np.abs(w[:, 0] - x) < 1e-6) & (np.abs(w[:, 1] - y) < 1e-6) & (w[:, 2] > 0.1) & (w[:, 2] < 1.9)
 
     assert on(-1.8, 1.8).sum() > 20 and not s.visible[on(-1.8, 1.8)].any()
     assert on(-1.4, 1.4).sum() > 20 and s.visible[on(-1.4, 1.4)].all()

@@ -199,7 +199,8 @@ def refine_report(mode: str, before, after, info, note) -> dict:
                     "points_rms_before_px": round(float(before.rms), 4),
                     "points_rms_after_px": round(float(info.points_rms_px), 4),
                     "moved_px": round(float(info.moved_px), 4), "rounds": int(info.rounds),
-                    "focal_px_before": round(float(before.K[0, 0]), 3), "focal_px_after": round(float(after.K[0, 0]), 3)})
+                    "focal_px_before": round(float(before.K[0, 0]), 3),
+                    "focal_px_after": round(float(after.K[0, 0]), 3)})
         if note is not None:
             out["rejected"] = note
     return out
