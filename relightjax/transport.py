@@ -551,15 +551,40 @@ def bounce_slope(L, D, E, ok, part) -> float:
     return float(np.sum(x[keep] * y[keep]) / sxx)
 
 
+def _solve_hidden(rho, F, D, B, hid, tol=1e-7, max_iter=2000):
+    """Exitance of the hidden patches ``B_h = rho_h (D_h + F_h. B)`` with the visible ones held
+    at their observed values (Jacobi; a contraction since rho < 1)."""
+    B = B.copy()
+    if not hid.any():
+        return B
+    Fh = F[hid]
+    scale = max(float(np.max(np.abs(B))), 1e-30)
+    for _ in range(max_iter):
+        new = rho[hid] * (D[hid] + Fh @ B)
+        err = float(np.max(np.abs(new - B[hid]))) / scale
+        B[hid] = new
+        if err < tol:
+            return B
+    raise NumericalError(f"the indirect light of the surfaces the camera does not see did not converge "
+                         f"(relative change {err:.3g} after {max_iter} sweeps)")
+
+
 def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, options: TransportOptions) -> Estimate:
-    """Patch reflectances consistent with the photo (inverse radiosity).
+    """Patch reflectances consistent with the photo (inverse radiosity, Yu et al. 1999).
 
     ``photo (N, 3)`` linear, ``reliable (N,)``, ``direct_px (N, 3)`` and ``direct_patch (M, 3)``
     the direct irradiance (sky included) under the original lighting, ``part_px (N,)``.
-    Fixed point over: pixel reflectance ``pi L / (D + E)`` with ``E`` gathered from the current
-    exitance; patch reflectance the ratio of sums of its pixels (so dark pixels weigh little);
-    hidden patches from their part's visible patches (median), else the given or prior value;
-    exitance ``B = rho (D + F B)``.
+
+    A patch with reliable pixels is *visible*: its exitance is observed, ``B = pi mean(L)``.
+    The exitance of the hidden patches follows from theirs, ``B_h = rho_h (D_h + F_h. B)``.
+    With every exitance known, a visible patch's reflectance is ``sum pi L / sum (D + E)`` over
+    its pixels (``E`` gathered from ``B`` at the pixels: dark pixels weigh little); a hidden
+    patch takes the median of the visible patches of its part, else the value given for the
+    part, else the area-weighted median of every visible patch, else ``prior_reflectance``.
+    Hidden reflectances depend on visible ones and back: a few damped rounds. (Iterating on the
+    visible exitance as well, ``B_v = rho_v (D + F B)``, is unstable when rho > 1/2 in a closed
+    room: its gain at the fixed point is ``-pi L / D``.) The returned exitance is the forward
+    solution ``B = rho (D + F B)`` with the final reflectances.
     """
     o = options
     L = np.asarray(photo, np.float64)
@@ -570,46 +595,61 @@ def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, opt
     pp = lay.pixel_patch
     sel = reliable & (pp >= 0)
     given = {int(k): np.asarray(v, np.float64) for k, v in dict(o.part_reflectance).items()}
-    prior = np.full(3, o.prior_reflectance, np.float64)
-    rho = np.tile(prior, (M, 1))
+    cnt = np.bincount(pp[sel], minlength=M)
+    num = np.stack([np.bincount(pp[sel], np.pi * L[sel, c], minlength=M) for c in range(3)], 1)
+    vis = cnt >= 2
+    hid = ~vis
+    B = np.zeros((M, 3))
+    B[vis] = num[vis] / cnt[vis, None]
+    rho = np.full((M, 3), float(o.prior_reflectance))
     for k, v in given.items():
         rho[lay.part == k] = v
-    B, _ = _solve_exitance(rho, F, Dm)
-    num = np.zeros((M, 3))
-    den = np.zeros((M, 3))
     clamped = 0
-    vis = np.zeros(M, bool)
     for it in range(o.iterations):
+        B = _solve_hidden(rho, F, Dm, B, hid)
         E = _gather_np(lay, B)
-        I = Dp + E
-        num[:] = 0
-        den[:] = 0
-        for c in range(3):
-            num[:, c] = np.bincount(pp[sel], np.pi * L[sel, c], minlength=M)
-            den[:, c] = np.bincount(pp[sel], I[sel, c], minlength=M)
-        cnt = np.bincount(pp[sel], minlength=M)
-        vis = (cnt >= 2) & np.all(den > 0, 1)
-        new = np.tile(prior, (M, 1))
-        new[vis] = num[vis] / den[vis]
+        den = np.stack([np.bincount(pp[sel], (Dp + E)[sel, c], minlength=M) for c in range(3)], 1)
+        ok = vis & np.all(den > 0, 1)
+        new = rho.copy()
+        new[ok] = num[ok] / den[ok]
+        over = np.any(new[ok] > o.max_reflectance, 1)
+        clamped = int(over.sum())
+        new = np.clip(new, 0.0, o.max_reflectance)
+        if ok.any():
+            w = lay.area[ok]
+            glob = np.array([_weighted_median(new[ok, c], w) for c in range(3)])
+        else:
+            glob = np.full(3, float(o.prior_reflectance))
         for q in np.unique(lay.part):
             inpart = lay.part == q
+            target = inpart & ~ok
+            if not target.any():
+                continue
             if int(q) in given:
-                new[inpart & ~vis] = given[int(q)]
-            elif (inpart & vis).any():
-                new[inpart & ~vis] = np.median(new[inpart & vis], 0)
-        over = new > o.max_reflectance
-        clamped = int(np.any(over, 1).sum())
-        new = np.clip(new, 0.0, o.max_reflectance)
-        rho = new
-        B, _ = _solve_exitance(rho, F, Dm, B0=B)
+                new[target] = given[int(q)]
+            elif (inpart & ok).any():
+                new[target] = np.median(new[inpart & ok], 0)
+            else:
+                new[target] = glob
+        # damping of the hidden patches' update (their value feeds back through E)
+        rho = np.where(hid[:, None] & (it > 0), 0.5 * (rho + new), new)
+        vis_final = ok
+    B = _solve_hidden(rho, F, Dm, B, hid)
     E = _gather_np(lay, B)
-    res = float(np.max(np.abs(B - rho * (Dm + F @ B)))) / max(float(np.max(np.abs(B))), 1e-30)
+    Bf, _ = _solve_exitance(rho, F, Dm, B0=B)
+    res = float(np.max(np.abs(Bf - rho * (Dm + F @ Bf)))) / max(float(np.max(np.abs(Bf))), 1e-30)
     luma = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])
     v = pp >= 0
     share = float(np.sum(luma(E[v])) / max(np.sum(luma(Dp[v] + E[v])), 1e-30))
-    return Estimate(reflectance=rho, exitance=B, clamped=clamped, hidden=int(M - vis.sum()), visible=int(vis.sum()),
-                    residual=res, indirect_share=share, bounce_slope=bounce_slope(L, Dp, E, reliable, part_px),
-                    iterations=o.iterations)
+    return Estimate(reflectance=rho, exitance=Bf, clamped=clamped, hidden=int(M - vis_final.sum()),
+                    visible=int(vis_final.sum()), residual=res, indirect_share=share,
+                    bounce_slope=bounce_slope(L, Dp, E, reliable, part_px), iterations=o.iterations)
+
+
+def _weighted_median(x, w) -> float:
+    o = np.argsort(x)
+    c = np.cumsum(w[o])
+    return float(x[o][min(np.searchsorted(c, 0.5 * c[-1]), len(x) - 1)])
 
 
 def operator(rho: np.ndarray, F: np.ndarray) -> np.ndarray:
