@@ -19,6 +19,11 @@ NB_SCALE = "0.25"
 # sun_moved PSNR vs Mitsuba at NB_SCALE: measured 36.97 dB; a broken ratio, bake or resize of the
 # ground truth falls far below (the photo left as it is: 22.6 dB)
 WALKTHROUGH_MIN_PSNR_DB = 34.0
+# calibrate_photo.ipynb: the camera calibrated at full size on the mesh's edges (measured 0.045 px
+# vertex RMS vs the true camera; 0.32 px from the markers alone), then sun_moved relit at NB_SCALE
+# with a light bake (measured 26.35 dB vs Mitsuba; the photo left as it is: 13.7 dB)
+CALIBRATE_MAX_VERTEX_PX = 0.15
+CALIBRATE_MIN_PSNR_DB = 24.0
 
 
 def _streams(nb):
@@ -28,6 +33,7 @@ def _streams(nb):
 
 def test_walkthrough_is_listed():
     assert "relight_walkthrough.ipynb" in {os.path.basename(p) for p in NOTEBOOKS}
+    assert "calibrate_photo.ipynb" in {os.path.basename(p) for p in NOTEBOOKS}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
@@ -45,3 +51,11 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
         m = re.search(r"PSNR vs Mitsuba \(sun_moved\): ([0-9.]+) dB", text)
         assert m, text
         assert float(m.group(1)) > WALKTHROUGH_MIN_PSNR_DB
+    if os.path.basename(path) == "calibrate_photo.ipynb":
+        assert f"scale {float(NB_SCALE)}: 256x192 pixels" in text
+        assert "refined on the mesh's edges" in text
+        m = re.search(r"vertex reprojection vs the true camera: ([0-9.]+) px RMS", text)
+        assert m and float(m.group(1)) < CALIBRATE_MAX_VERTEX_PX, text
+        m = re.search(r"PSNR vs Mitsuba \(sun_moved\): ([0-9.]+) dB", text)
+        assert m and float(m.group(1)) > CALIBRATE_MIN_PSNR_DB, text
+        assert "sweep.gif" in text and "config.yaml" in text
