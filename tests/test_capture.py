@@ -118,8 +118,10 @@ def test_noise_and_jpeg_q70_within_twice_the_target(gt, spec_file, known, bound)
     # keeping it; over the draws ours is no worse than OpenCV's
     assert np.mean(errs) <= 1.05 * np.mean(peers) + 0.03, (errs, peers)
     if spec_file == "board.yaml" and not known:
-        # the one case short of the target (2 px): a focal length from 12 corners of a board
-        # a fifth of the image wide is biased ~2% long by the JPEG (median 2.2 px over 10 draws)
+        # from the points alone, the one case short of the target (2 px): a focal length from
+        # 12 corners of a board a fifth of the image wide is biased ~2% long by the JPEG (median 2.2 px
+        # over 10 draws); refined on the mesh's edges (the CLI's default) it is 0.05 px
+        # (tests/test_capture_edges.py)
         assert np.median(errs) < 3.0 and max(errs) < 4.0, errs
     else:
         assert max(errs) < 2 * bound, errs
