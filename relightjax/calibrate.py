@@ -650,6 +650,12 @@ class LightFit:
     starts: int
     cost: float
     indirect: str = "none"
+    # for :mod:`relightjax.estimate.diagnostics`: the weighted residuals ``(3 M,)`` and Jacobian
+    # ``(3 M, 8)`` at the solution (photo units; channel-major rows, parameters in ravel order
+    # ``log I_a (3), log E (3), t (2)`` with ``t`` in the tangent basis ``orthonormal_basis(s)``)
+    residuals: np.ndarray | None = None
+    jacobian: np.ndarray | None = None
+    weight: np.ndarray | None = None
 
 
 def _chart(s0):
@@ -866,4 +872,5 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
                     residual_rms=float(np.sqrt(np.mean(resid ** 2))), residual_median_abs=float(np.median(resid)),
                     inlier_fraction=inl, n_pixels=int(np.sum(w_data > 0)), n_sunlit=n_lit,
                     result="successful", steps=best["steps"], starts=len(starts), cost=best["cost"],
-                    indirect="none" if data.indirect is None else data.indirect.mode)
+                    indirect="none" if data.indirect is None else data.indirect.mode,
+                    residuals=r, jacobian=J, weight=np.asarray(w))

@@ -123,8 +123,18 @@ def cmd_fit(args) -> int:
     if os.path.isdir(args.output):
         raise SceneError(f"the output path {args.output!r} is a folder (expected a lighting file name)", key="-o")
     scene = load_scene(args.scene)
+    capture = _capture_flags(args)
     t0 = time.perf_counter()
-    lighting, info = _estimate(scene, args.method, args.indirect)
+    from .calibrate import NotIdentifiable
+    from .pipeline import estimate_lighting
+
+    try:
+        lighting, info = estimate_lighting(scene, args.method, indirect=args.indirect, source=args.source,
+                                           capture=capture)
+    except NotIdentifiable as e:  # a property of the photo, not a crash: say it as bad input
+        card = args.source == "card" or (args.source == "auto" and scene.calibration is not None)
+        raise SceneError(f"cannot estimate the lighting from the {'calibration card' if card else 'scene (no calibration card)'}: {e}",
+                         path=scene.path, key="calibration" if card else "image") from None
     info["wall_s"] = time.perf_counter() - t0
     save_lighting(lighting, args.output)
     d = lighting.to_dict()
@@ -133,6 +143,49 @@ def cmd_fit(args) -> int:
           f"irradiance {[round(x, 4) for x in d['lights'][0]['irradiance']]}")
     print(json.dumps(info))
     return 0
+
+
+def _vector_flag(text, key):
+    import math
+
+    try:
+        v = [float(x) for x in str(text).split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3 or not all(math.isfinite(x) for x in v) or not any(v):
+        raise SceneError(f"expected three comma-separated numbers x,y,z (a non-zero world direction), got {text!r}",
+                         key=key)
+    return v
+
+
+def _capture_flags(args) -> dict:
+    """The fit's time-and-place flags as overrides of the scene's ``capture`` block."""
+    import math
+
+    import numpy as np
+
+    out = {}
+    if args.time is not None:
+        from .estimate.sunpos import parse_time
+
+        out["time"] = parse_time(args.time, key="--time")
+    for k, lim in (("latitude", 90.0), ("longitude", 180.0)):
+        v = getattr(args, k)
+        if v is not None:
+            if not math.isfinite(v) or abs(v) > lim:
+                raise SceneError(f"expected {k} in [-{lim:g}, {lim:g}] degrees, got {v}", key=f"--{k}")
+            out[k] = v
+    for k in ("north", "up"):
+        v = getattr(args, k)
+        if v is not None:
+            out[k] = np.asarray(_vector_flag(v, f"--{k}"), float)
+    if args.sun_std_deg is not None:
+        if not math.isfinite(args.sun_std_deg) or args.sun_std_deg < 0:
+            raise SceneError(f"expected a width in degrees (>= 0), got {args.sun_std_deg}", key="--sun-std-deg")
+        out["sun_std_deg"] = args.sun_std_deg
+    if args.sun_from_exif and not out:
+        out["sun_std_deg"] = 0.0  # a capture with nothing given: time and place from EXIF
+    return out
 
 
 def cmd_demo(args) -> int:
@@ -172,14 +225,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="original lighting: the scene's 'lighting' block (default), or estimated from the card")
     _add_bake_args(p)
     p.set_defaults(func=cmd_relight)
-    p = sub.add_parser("fit", help="estimate the original lighting from the calibration card")
-    p.add_argument("scene", help="scene.yaml with a 'calibration' block")
+    p = sub.add_parser("fit", help="estimate the original lighting from the calibration card or the scene's shadows")
+    p.add_argument("scene", help="scene.yaml (with a 'calibration' block for the card fit)")
     p.add_argument("-o", "--output", required=True, help="LIGHTING.yaml to write")
     p.add_argument("--method", choices=("fit", "crude"), default="fit",
                    help="'fit': optimistix least squares (default); 'crude': the paper's manual procedure")
     p.add_argument("--indirect", choices=("scene", "sky", "ground", "none"), default="scene",
                    help="light on the card besides the sun: 'scene' bounce light gathered from the photo "
                         "(default), 'sky' sky occlusion only, 'ground', or 'none' (the paper's model)")
+    p.add_argument("--source", choices=("auto", "card", "scene"), default="auto",
+                   help="'card': the calibration card; 'scene': the shadows the modelled geometry casts (no card); "
+                        "'auto' (default): the card when the scene has a 'calibration' block, else the scene")
+    g = p.add_argument_group("sun from time and place (override the scene's 'capture' block; missing time or "
+                             "place are read from the photo's EXIF)")
+    g.add_argument("--time", help="UTC time of the photo, ISO 8601 with a zone (2024-06-21T12:00:00Z)")
+    g.add_argument("--latitude", type=float, help="degrees, north positive")
+    g.add_argument("--longitude", type=float, help="degrees, east positive")
+    g.add_argument("--north", help="the world's north as x,y,z (default 0,1,0)")
+    g.add_argument("--up", help="the world's up as x,y,z (default 0,0,1)")
+    g.add_argument("--sun-std-deg", type=float,
+                   help="0 (default): the sun is fixed at the computed direction and only intensities are fitted; "
+                        "> 0: a prior of that 1-sigma width")
+    g.add_argument("--sun-from-exif", action="store_true",
+                   help="take the sun from the photo's EXIF time and GPS position (with --north/--up)")
     p.set_defaults(func=cmd_fit)
     from .experiment import add_parser as _add_run_parser
 

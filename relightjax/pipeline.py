@@ -53,41 +53,86 @@ def clip_level_of(scene: Scene) -> float | None:
 
 def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = None, geom: Geometry | None = None,
                       shadow_base=None, shadow_tip=None, object_height=None, up=(0.0, 0.0, 1.0),
-                      indirect: str = "scene"):
-    """Estimate the original lighting from the scene's calibration card.
+                      indirect: str = "scene", source: str = "auto", capture: dict | None = None):
+    """Estimate the original lighting from the scene's calibration card or from its own shadows.
 
-    ``method``: ``'crude'`` (the paper's section 5, :func:`~relightjax.calibrate.crude_estimate`)
-    or ``'fit'`` (the optimistix fit started from the crude estimate). ``indirect``: the light
-    the card receives besides the sun (:func:`~relightjax.calibrate.card_pixels`): ``'scene'``
-    (bounce light gathered from the photo, the default), ``'sky'`` (sky occlusion only),
-    ``'ground'`` or ``'none'`` (the paper's model). Returns
-    ``(lighting, info)`` with ``info`` a dict of diagnostics (method, sun uncertainty, residuals).
+    ``source``: ``'card'`` (the ``calibration`` block), ``'scene'`` (cardless: the shadows the
+    modelled geometry casts, :mod:`relightjax.estimate.cardless`) or ``'auto'`` (the card when
+    there is a ``calibration`` block, else the scene). ``method``: ``'crude'`` (the paper's
+    section 5, :func:`~relightjax.calibrate.crude_estimate`; card only) or ``'fit'`` (the
+    optimistix fit started from the crude estimate, with faces no lighting explains excluded:
+    :func:`~relightjax.estimate.fit_card`). ``indirect``: the light the card receives besides the
+    sun (:func:`~relightjax.calibrate.card_pixels`): ``'scene'`` (bounce light gathered from the
+    photo, the default), ``'sky'`` (sky occlusion only), ``'ground'`` or ``'none'`` (the paper's
+    model). ``capture``: entries overriding the scene's ``capture`` block (``time``,
+    ``latitude``, ``longitude``, ``north``, ``up``, ``altitude``, ``sun_std_deg``); with a
+    capture, the sun's direction comes from time and place (pvlib's NREL SPA; missing time or
+    place from the photo's EXIF) and is fixed (``sun_std_deg`` 0) or a prior. Returns
+    ``(lighting, info)`` with ``info`` a dict of diagnostics (method, source, uncertainties,
+    identifiability, excluded faces, whether the absolute scale is known).
     """
-    from .calibrate import card_pixels, crude_estimate, fit_lighting
+    from .calibrate import card_pixels, crude_estimate
+    from .estimate import fit_card, fit_scene_lighting, usable_pixels
+    from .estimate import sunpos
 
     if method not in ("fit", "crude"):
         raise SceneError(f"expected 'fit' or 'crude', got {method!r}", key="--method")
     if indirect not in ("scene", "sky", "ground", "none"):
         raise SceneError(f"expected 'scene', 'sky', 'ground' or 'none', got {indirect!r}", key="--indirect")
+    if source not in ("auto", "card", "scene"):
+        raise SceneError(f"expected 'auto', 'card' or 'scene', got {source!r}", key="--source")
     cal = scene.calibration
-    if cal is None:
-        raise SceneError("the scene has no 'calibration' block, which light estimation needs",
+    if source == "auto":
+        source = "card" if cal is not None else "scene"
+    if source == "card" and cal is None:
+        raise SceneError("the scene has no 'calibration' block, which light estimation from a card needs "
+                         "(use --source scene to estimate it from the scene's own shadows)",
                          path=scene.path, key="calibration")
+    sun, sun_std, sun_info = None, 0.0, {}
+    cap = dict(scene.capture or {})
+    cap.update({k: v for k, v in (capture or {}).items() if v is not None})
+    if cap:
+        c = sunpos.Capture(**{k: cap[k] for k in ("time", "latitude", "longitude", "north", "up", "altitude",
+                                                  "sun_std_deg") if cap.get(k) is not None})
+        c, ex = sunpos.complete_from_exif(c, scene.image_path)
+        sun, sun_info = sunpos.sun_direction_of(c, path=scene.path)
+        sun_info.update(ex)
+        sun_std = float(c.sun_std_deg)
+        up = tuple(np.asarray(c.up, float))
+        if method == "crude":
+            raise SceneError("the crude method does not use a sun from time and place; use --method fit",
+                             key="--method")
     geom = geom if geom is not None else geometry_of(scene)
     gb = gb if gb is not None else rasterize(geom, scene.camera)
+    if source == "scene":
+        if method == "crude":
+            raise SceneError("the crude method needs a calibration card; cardless estimation (--source scene) "
+                             "is a fit", key="--method")
+        known = {}
+        if scene.reflectance:
+            known.update({scene.mesh.part_index(n): v for n, v in scene.reflectance.items()})
+        if cal is not None and cal.albedo is not None:
+            known.update({scene.mesh.part_index(n): cal.albedo for n in cal.parts})
+        usable = usable_pixels(scene.photo, gb, clip_level_of(scene), scene.photo_invalid)
+        fit = fit_scene_lighting(scene.photo, gb, geom, camera=scene.camera, up=up, usable=usable,
+                                 known_albedo=known, sun=sun, sun_std_deg=sun_std)
+        info = {"method": "fit", **fit.diagnostics, "sun_position": sun_info or None}
+        return fit.lighting, info
     ids = [scene.mesh.part_index(p) for p in cal.parts]
     data = card_pixels(scene.photo, gb, ids, cal.mask, cal.albedo, clip_level_of(scene), scene.photo_invalid,
                        camera=scene.camera, geom=geom, indirect=indirect)
     crude = crude_estimate(data, geom, gb, shadow_base, shadow_tip, object_height, up)
-    info = {"method": method, "indirect": indirect, "crude_sun_from": crude.method, "card_pixels": data.size,
-            "albedo_known": cal.albedo is not None}
+    info = {"method": method, "source": "card", "indirect": indirect, "crude_sun_from": crude.method,
+            "card_pixels": data.size, "albedo_known": cal.albedo is not None, "scale_known": cal.albedo is not None}
     if method == "crude":
         return crude.lighting, info
-    fit = fit_lighting(data, geom, init=crude.lighting, up=up)
-    info.update(sun_std_deg=fit.sun_std_deg, ambient_std=fit.ambient_std.tolist(), sun_std=fit.sun_std.tolist(),
-                residual_rms=fit.residual_rms, residual_median_abs=fit.residual_median_abs,
-                inlier_fraction=fit.inlier_fraction, n_sunlit=fit.n_sunlit, solver_result=fit.result,
-                steps=fit.steps, starts=fit.starts)
+    fit = fit_card(data, geom, init=crude.lighting if sun is None else None, up=up,
+                   part_names=scene.mesh.part_names, sun=sun, sun_std_deg=sun_std)
+    info.update(fit.diagnostics)
+    info["sun_position"] = sun_info or None
+    if cal.albedo is None:
+        info["scale_from"] = ("assumed card albedo 0.8 (no calibration.albedo): the absolute scale is unknown; "
+                              "relighting with a target given relative to this lighting does not need it")
     return fit.lighting, info
 
 

@@ -32,12 +32,13 @@ from .mesh import Mesh, load_mesh
 __all__ = ["Calibration", "Scene", "load_scene", "load_lighting", "parse_lighting", "save_lighting",
            "lighting_to_yaml_dict"]
 
-_TOP_KEYS = ("mesh", "image", "image_colorspace", "camera", "lighting", "calibration", "reflectance")
+_TOP_KEYS = ("mesh", "image", "image_colorspace", "camera", "lighting", "calibration", "reflectance", "capture")
 _CAMERA_KEYS = ("width", "height", "K", "world_to_camera", "dist")
 _LIGHTING_KEYS = ("ambient", "lights")
 _LIGHT_KEYS = {"sun": ("type", "direction", "irradiance", "angular_diameter_deg"),
                "point": ("type", "position", "intensity")}
 _CALIBRATION_KEYS = ("parts", "mask", "albedo")
+_CAPTURE_KEYS = ("time", "latitude", "longitude", "altitude", "north", "up", "sun_std_deg")
 _DIST_SIZES = (0, 4, 5, 8, 12)  # what Camera supports (no tilt terms)
 _ROT_TOL = 1e-4
 
@@ -60,7 +61,8 @@ class Scene:
     bool`` (pixels that were NaN/Inf in the file), ``lighting`` the original lighting or None,
     ``calibration`` or None. ``path`` is the scene YAML file. ``reflectance``: the optional
     ``{part name: (3,) float64}`` diffuse reflectances the indirect light uses for surfaces the
-    camera does not see (:mod:`relightjax.transport`), or None.
+    camera does not see (:mod:`relightjax.transport`), or None. ``capture``: the optional
+    when-and-where of the photo for the sun's position (:func:`_parse_capture`), or None.
     """
 
     path: str
@@ -73,6 +75,7 @@ class Scene:
     mesh_path: str | None = None
     image_path: str | None = None
     reflectance: dict | None = None
+    capture: dict | None = None
 
 
 # ----------------------------------------------------------------------------- YAML reading
@@ -374,6 +377,60 @@ def _parse_camera(ctx: _Ctx, value) -> Camera:
         ctx.fail(exc.key or "camera", exc.detail)
 
 
+def _parse_capture(ctx: _Ctx, value) -> dict:
+    """The optional ``capture`` block: ``time`` (ISO 8601 with a zone, e.g. ``2024-06-21T12:00:00Z``),
+    ``latitude``/``longitude`` (degrees, north/east positive), ``altitude`` (metres), the world's
+    ``north`` and ``up`` vectors, ``sun_std_deg`` (0: the sun is fixed at the computed direction;
+    > 0: a prior of that width). Missing time/latitude/longitude are read from the photo's EXIF
+    by the fit. Returns a dict of those keys (absent ones None; ``north`` [0, 1, 0] and ``up``
+    [0, 0, 1] by default, ``altitude`` and ``sun_std_deg`` 0)."""
+    import datetime as _dt
+
+    c = ctx.mapping(value, "capture")
+    ctx.keys(c, _CAPTURE_KEYS, (), "capture")
+    out = {"time": None, "latitude": None, "longitude": None, "altitude": 0.0,
+           "north": np.array([0.0, 1.0, 0.0]), "up": np.array([0.0, 0.0, 1.0]), "sun_std_deg": 0.0}
+    t = c.get("time")
+    if t is not None:
+        if isinstance(t, _dt.datetime):  # YAML's own timestamp type
+            ok = t.tzinfo is not None
+        elif isinstance(t, str):
+            txt = t.strip()
+            try:
+                t = _dt.datetime.fromisoformat(txt[:-1] + "+00:00" if txt.endswith(("Z", "z")) else txt)
+            except ValueError:
+                ctx.fail("capture.time", f"expected an ISO 8601 time such as 2024-06-21T12:00:00Z, got {_desc(txt)}")
+            ok = t.tzinfo is not None
+        else:
+            ctx.fail("capture.time", f"expected an ISO 8601 time such as 2024-06-21T12:00:00Z, got {_desc(t)}")
+        if not ok:
+            ctx.fail("capture.time", "expected a time with a zone (UTC with a trailing Z, e.g. 2024-06-21T12:00:00Z, "
+                     "or an offset such as +02:00), got one without")
+        out["time"] = t
+    for k, lim in (("latitude", 90.0), ("longitude", 180.0)):
+        if c.get(k) is not None:
+            x = ctx.number(c[k], f"capture.{k}", f"{k} in degrees")
+            if abs(x) > lim:
+                ctx.fail(f"capture.{k}", f"expected {k} in [-{lim:g}, {lim:g}] degrees, got {x}")
+            out[k] = x
+    if c.get("altitude") is not None:
+        out["altitude"] = ctx.number(c["altitude"], "capture.altitude", "an altitude in metres")
+    for k in ("north", "up"):
+        if c.get(k) is not None:
+            v = ctx.vector(c[k], 3, f"capture.{k}", "[x, y, z] (a world direction)")
+            if np.linalg.norm(v) < 1e-12:
+                ctx.fail(f"capture.{k}", "expected a non-zero world direction, got [0, 0, 0]")
+            out[k] = v / np.linalg.norm(v)
+    if abs(float(out["north"] @ out["up"])) > 0.999:
+        ctx.fail("capture.north", "expected a north direction that is not parallel to up")
+    if c.get("sun_std_deg") is not None:
+        x = ctx.number(c["sun_std_deg"], "capture.sun_std_deg", "a width in degrees (>= 0)")
+        if x < 0:
+            ctx.fail("capture.sun_std_deg", f"expected a width in degrees (>= 0), got {x}")
+        out["sun_std_deg"] = x
+    return out
+
+
 def _wrap(ctx: _Ctx, key: str, fn, *args, **kwargs):
     """Run a file loader; re-raise its SceneError under the scene file and key (naming both)."""
     try:
@@ -401,6 +458,7 @@ def load_scene(path) -> Scene:
         colorspace = ctx.choice(d["image_colorspace"], "image_colorspace", ("linear", "srgb"))
     camera = _parse_camera(ctx, d["camera"])
     lighting = None if d.get("lighting") is None else parse_lighting(d["lighting"], path, "lighting")
+    capture = None if d.get("capture") is None else _parse_capture(ctx, d["capture"])
 
     calib = None
     if d.get("calibration") is not None:
@@ -473,4 +531,4 @@ def load_scene(path) -> Scene:
 
     return Scene(path=path, mesh=mesh, camera=camera, photo=photo, photo_invalid=invalid,
                  lighting=lighting, calibration=calibration, mesh_path=mesh_path, image_path=image_path,
-                 reflectance=reflectance)
+                 reflectance=reflectance, capture=capture)
