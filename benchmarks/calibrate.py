@@ -153,6 +153,11 @@ def main() -> None:
         det = res.detections
         known = pose.solve_pose(det.world, det.pixel, args.width, args.height,
                                 inputs.Intrinsics(K, args.width, args.height, np.zeros(0), "true"))
+        from relightjax.capture import edges
+        from relightjax.mesh import load_mesh
+
+        known_edges, _ = edges.refine_on_edges(cv2.imread(photo, cv2.IMREAD_GRAYSCALE),
+                                               load_mesh(os.path.join(tmp, "mesh.glb")), known, det.world, det.pixel)
         proj = cv2.projectPoints(det.world, cv2.Rodrigues(R)[0], t, K, None)[0].reshape(-1, 2)
         proj_cv = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t, K, None)[0].reshape(-1, 2)
         cam = lambda p: Camera(K=p.K, R=p.R, t=p.t, width=args.width, height=args.height)  # noqa: E731
@@ -168,11 +173,17 @@ def main() -> None:
             "corner_rms_px": {"ours": round(float(np.sqrt(np.mean(np.sum((det.pixel - proj) ** 2, 1)))), 4),
                               "opencv": round(float(np.sqrt(np.mean(np.sum((cc - proj_cv) ** 2, 1)))), 4)},
             "vertex_rms_px": {
+                "ours_focal_estimated_points_only": round(report.vertex_reprojection_rms(
+                    V, cam(res.marker_pose), true, args.width, args.height)[0], 4),
                 "ours_focal_estimated": round(report.vertex_reprojection_rms(V, cam(res.pose), true, args.width,
                                                                              args.height)[0], 4),
-                "ours_K_given": round(report.vertex_reprojection_rms(V, cam(known), true, args.width, args.height)[0], 4),
+                "ours_K_given_points_only": round(report.vertex_reprojection_rms(V, cam(known), true, args.width,
+                                                                                  args.height)[0], 4),
+                "ours_K_given_edges": round(report.vertex_reprojection_rms(V, cam(known_edges), true, args.width,
+                                                                            args.height)[0], 4),
                 "opencv_K_given": round(report.vertex_reprojection_rms(V, cam_cv, true, args.width, args.height)[0], 4)},
-            "focal_px": {"true": round(float(K[0, 0]), 2), "ours_estimated": round(float(res.pose.K[0, 0]), 2)},
+            "focal_px": {"true": round(float(K[0, 0]), 2), "ours_estimated": round(float(res.pose.K[0, 0]), 2),
+                         "ours_estimated_points_only": round(float(res.marker_pose.K[0, 0]), 2)},
             "target_s": 10.0,
         }
         del markers
