@@ -45,5 +45,6 @@ nav:
   - Accuracy: accuracy.md
   - Crude vs fitted: crude_vs_fitted.md
   - Performance: performance.md
+  - Interactive viewer: viewer.md
   - Stability: stability.md
   - API reference: api.md

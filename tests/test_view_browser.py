@@ -5,8 +5,8 @@ Skipped, with the reason in pytest's summary, only where chromium or Playwright 
 PNG) once the lossless frame of the parameters under test has been painted, so they can be
 compared exactly with what the session renders for the page's own parameters.
 
-Set ``RELIGHTJAX_VIEW_SCREENSHOTS=docs`` to write the screenshot of the first test into
-``docs/viewer_screenshot.png`` (the picture in docs/viewer.md).
+Set ``RELIGHTJAX_VIEW_SCREENSHOTS=docs`` to write the screenshot taken after the sky-dome drag
+into ``docs/viewer_screenshot.jpg`` (the picture in docs/viewer.md).
 """
 
 from __future__ import annotations
@@ -109,17 +109,20 @@ def set_slider(pg, role, value, index=None):
     pg.locator(sel).first.fill(str(value))
 
 
-def test_first_frame_appears_and_is_the_sessions_frame(page, server, tmp_path):
+def test_first_frame_appears_and_is_the_sessions_frame(page, server):
     wait_lossless(page)
     got = canvas_rgb(page)
     assert got.shape == (480, 640, 3)
     assert got.std() > 10  # a photo, not a blank canvas
     assert np.abs(got - session_rgb(server, page)).max() <= 1
-    shot = tmp_path / "viewer.png"
-    page.screenshot(path=str(shot))
+
+
+def screenshot(page, tmp_path):
+    shot = tmp_path / "viewer.jpg"
+    page.screenshot(path=str(shot), type="jpeg", quality=85)
     assert shot.stat().st_size > 10_000
     if os.environ.get("RELIGHTJAX_VIEW_SCREENSHOTS") == "docs":
-        shutil.copy(shot, os.path.join(DOCS, "viewer_screenshot.png"))
+        shutil.copy(shot, os.path.join(DOCS, "viewer_screenshot.jpg"))
 
 
 def test_sun_intensity_slider_changes_the_sunlit_pixels(page, server, prep):
@@ -143,7 +146,7 @@ def test_sun_intensity_slider_changes_the_sunlit_pixels(page, server, prep):
     assert np.abs(after - session_rgb(server, page)).max() <= 1
 
 
-def test_dragging_the_sun_on_the_sky_dome_changes_pixels(page, server):
+def test_dragging_the_sun_on_the_sky_dome_changes_pixels(page, server, tmp_path):
     wait_lossless(page)
     before = canvas_rgb(page)
     d0 = page.evaluate("window.relightViewer.params().lighting.lights[0].direction")
@@ -161,6 +164,7 @@ def test_dragging_the_sun_on_the_sky_dome_changes_pixels(page, server):
     after = canvas_rgb(page)
     assert (np.abs(after - before).max(-1) > 10).mean() > 0.02  # shadows moved
     assert np.abs(after - session_rgb(server, page)).max() <= 1
+    screenshot(page, tmp_path)  # the page after a drag, its timer showing
 
 
 def test_dragging_a_point_light_handle_moves_it_in_the_image_plane(page, server):

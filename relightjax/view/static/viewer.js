@@ -204,11 +204,14 @@ export function createViewer(el, transport) {
       api.stats = msg;
     }
   }
+  let lastRender = 0;
   function showStatus() {
     const last = api.latencies.slice(-50);
     const f = api.lastFrame;
+    if (f.format === "jpeg") lastRender = f.render_ms;
     status.textContent = `input→paint ${last.length ? median(last).toFixed(1) : "–"} ms (median of last ${last.length})`
-      + `\n${f.format} ${W}×${H} · render ${f.render_ms.toFixed(1)} ms · encode ${f.encode_ms.toFixed(1)} ms`;
+      + `\n${f.format === "png" ? "png (lossless)" : "jpeg"} ${W}×${H} · render ${lastRender.toFixed(1)} ms`
+      + ` · encode ${f.encode_ms.toFixed(1)} ms`;
   }
   function showError(text) {
     errorLine.textContent = text;
