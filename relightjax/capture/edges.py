@@ -73,14 +73,18 @@ def edge_table(vertices, faces, crease_deg: float = 20.0):
     return V[p[:, 0]], V[p[:, 1]], n[first], np.where((counts == 1)[:, None], n[first], n[other]), sharp
 
 
-def _scaled_camera(camera, max_pixels: float):
+def _scaled_camera(camera, max_pixels: float = None, size=None):
+    """``camera`` reduced to about ``max_pixels`` (or to ``size = (w, h)``), pixel centres kept
+    at integer coordinates; returns ``(camera, (sx, sy))``."""
     from ..camera import Camera
 
     W, H = camera.width, camera.height
-    s = min(1.0, float(np.sqrt(max_pixels / (W * H))))
-    if s == 1.0:
-        return camera, 1.0
-    w, h = max(1, round(W * s)), max(1, round(H * s))
+    if size is None:
+        s = min(1.0, float(np.sqrt(max_pixels / (W * H))))
+        size = (max(1, round(W * s)), max(1, round(H * s)))
+    w, h = int(size[0]), int(size[1])
+    if (w, h) == (W, H):
+        return camera, (1.0, 1.0)
     sx, sy = w / W, h / H
     K = camera.K.copy()
     K[0] *= sx
@@ -149,7 +153,6 @@ def visible_edge_samples(mesh, camera, *, step_px: float = 2.0, crease_deg: floa
     px = _project(P, camera).reshape(len(a), 17, 2)
     plen = np.linalg.norm(np.diff(px, axis=1), axis=2).sum(1)
     W, H = camera.width, camera.height
-    # only the part of a long edge inside the image needs samples: scale counts by an estimate of it
     count = np.clip(np.ceil(plen / step_px), 1, None).astype(np.int64)
     total = int(count.sum())
     if total > max_samples:
@@ -170,7 +173,7 @@ def visible_edge_samples(mesh, camera, *, step_px: float = 2.0, crease_deg: floa
     if depth is None:
         depth, cam_s, _ = _depth_buffer(mesh, camera, raster_pixels, geom)
     else:
-        cam_s = _scaled_camera(camera, depth.shape[0] * depth.shape[1])[0]
+        cam_s = _scaled_camera(camera, size=(depth.shape[1], depth.shape[0]))[0]
     qs = _project(X, cam_s)
     h, w = depth.shape
     x0 = np.clip(np.floor(qs[:, 0]).astype(np.int64), 0, w - 2)
@@ -370,20 +373,19 @@ def refine_on_edges(photo_gray, mesh, pose, world, pixel, *, focal: bool | None 
         if ok.sum() < 10:
             break
         X_e, N_e, E_e = X_all[ok], nrm[ok], p[ok] + off[ok, None] * nrm[ok]
-        w_str = np.ones(ok.sum())
         theta_old = theta.copy()
         lam = 1e-3
         for _ in range(15):
             (r_e, r_m), (J_e, J_m), _ = _residuals(theta, K0, dist, focal, X_e, N_e, E_e, X_m, x_m)
             s_e = max(1.4826 * float(np.median(np.abs(r_e))), 0.05)
             c = 4.685 * s_e
-            w_e = np.where(np.abs(r_e) < c, (1 - (r_e / c) ** 2) ** 2, 0.0) * w_str
+            w_e = np.where(np.abs(r_e) < c, (1 - (r_e / c) ** 2) ** 2, 0.0)
             A = (J_e.T * (w_e / s_e ** 2)) @ J_e + J_m.T @ J_m / sig_m ** 2
             g = (J_e.T * (w_e / s_e ** 2)) @ r_e + J_m.T @ r_m / sig_m ** 2
 
             def cost(rr_e, rr_m):
                 rho = np.where(np.abs(rr_e) < c, (c ** 2 / 6) * (1 - (1 - (rr_e / c) ** 2) ** 3), c ** 2 / 6)
-                return float(np.sum(rho * w_str)) / s_e ** 2 + float(rr_m @ rr_m) / sig_m ** 2
+                return float(np.sum(rho)) / s_e ** 2 + float(rr_m @ rr_m) / sig_m ** 2
 
             c0 = cost(r_e, r_m)
             D = np.diag(np.maximum(np.diag(A), 1e-12))
