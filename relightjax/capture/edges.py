@@ -9,10 +9,10 @@ surface no nearer than the sample (relative tolerance ``depth_tol``). The overla
 
 :func:`refine_on_edges` refines a marker pose (and the focal length, when it was estimated) on
 those edges, model-based tracking style (RAPiD / moving edges): each visible sample is projected,
-the photo's intensity profile is read along the projected edge's normal (bilinear, a quarter-pixel
-step, within ``radius`` pixels, lightly smoothed), and the photo's edge is where that profile's
-derivative peaks (sub-pixel, by a parabola; a peak that does not stand out from the profile's
-other peaks, or whose polarity disagrees with its edge's, is dropped). Gauss-Newton /
+the photo's intensity profile is read along the projected edge's normal (bicubic, a quarter-pixel
+step, within ``radius`` pixels, smoothed by a 0.6 px Gaussian), and the photo's edge is where that
+profile's derivative peaks (sub-pixel, by a parabola; a peak weaker than 4 grey levels per pixel,
+not 1.5 times the profile's next peak, or against its edge's majority polarity is dropped). Gauss-Newton /
 Levenberg-Marquardt then minimises
 
     sum_i rho(n_i . (project(X_i) - e_i)) / s_e^2 + sum_j |project(M_j) - m_j|^2 / s_m^2
@@ -20,7 +20,12 @@ Levenberg-Marquardt then minimises
 over ``(rvec, tvec[, log f])``: the edge samples' point-to-line distances to the photo's edge
 points (Tukey's biweight ``rho`` at 4.685 robust sigmas) and the marker correspondences as the
 prior (``s_m`` their RMS, at least 0.05 px). The edges are searched again from each new pose,
-with a shrinking radius, until the pose moves less than a hundredth of a pixel.
+with a shrinking radius, until the pose moves less than a hundredth of a pixel. :func:`accept`
+decides whether the result is kept (the points must still fit it).
+
+On the ChArUco courtyard (tests/test_capture_edges.py) this brings the mesh's vertices from
+0.27-0.88 px (clean) and up to 2.4 px (noise + JPEG q70, focal estimated) from the true camera's
+projections with the markers alone to 0.02-0.06 px.
 """
 
 from __future__ import annotations
