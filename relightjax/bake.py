@@ -32,12 +32,16 @@ if TYPE_CHECKING:
 class BakeOptions:
     """``sun_samples``: directions per sun with angular size (1 = hard shadows);
     ``sky_samples``: sky directions for sky occlusion (0 = the paper's constant ambient);
-    ``seed``: the Monte Carlo seed; ``shadows``: False gives unshadowed irradiance."""
+    ``seed``: the Monte Carlo seed; ``shadows``: False gives unshadowed irradiance;
+    ``footprint``: pixels on an original light's shadow edge get their unit term averaged over
+    ``footprint x footprint`` sub-pixels, as the photo's pixel integrates it (1: pixel centres;
+    applies when :func:`bake` is given the camera)."""
 
     sun_samples: int = 64
     sky_samples: int = 0
     seed: int = 0
     shadows: bool = True
+    footprint: int = 2
 
 
 class Bake(eqx.Module):
@@ -113,17 +117,81 @@ def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: Bak
     return I.T, sky, sun_terms, point_terms
 
 
+def _shadow_edges(term: np.ndarray, valid: np.ndarray, rel: float = 0.05) -> np.ndarray:
+    """Pixels ``(H, W)`` whose 3x3 neighbourhood spans more than ``rel`` of the term's range,
+    or that are in a penumbra."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    t = np.where(valid, term, 0.0)
+    top = float(np.max(t)) if t.size else 0.0
+    if top <= 0:
+        return np.zeros_like(valid)
+    span = maximum_filter(t, 3) - minimum_filter(np.where(valid, term, top), 3)
+    return valid & (span > rel * top)
+
+
+def refine_footprint(st, pt, gb: GBuffer, geom: Geometry, camera, lighting: Lighting, options: BakeOptions):
+    """Average each light's unit term over ``options.footprint``\ ^2 sub-pixels of the pixels on
+    its shadow edges (the sub-pixels that see geometry; a sub-pixel of another surface counts,
+    as in the photo). ``st (S, N)``, ``pt (P, N)`` numpy, changed in place; returns the count of
+    refined pixels."""
+    from .camera import Camera
+    from .raster import rasterize
+
+    s = int(options.footprint)
+    H, W = gb.shape
+    valid = np.asarray(gb.valid)
+    terms = [(st, i) for i in range(st.shape[0])] + [(pt, j) for j in range(pt.shape[0])]
+    edge = np.zeros((H, W), bool)
+    for arr, i in terms:
+        edge |= _shadow_edges(arr[i].reshape(H, W), valid)
+    if s <= 1 or not edge.any():
+        return 0
+    K = np.asarray(camera.K, np.float64).copy()
+    # sub-pixel j of pixel u is centred at u - 1/2 + (j + 1/2)/s, i.e. at s u + j here
+    K[0, 0] *= s
+    K[1, 1] *= s
+    K[0, 2] = s * camera.K[0, 2] + (s - 1) / 2
+    K[1, 2] = s * camera.K[1, 2] + (s - 1) / 2
+    cam_s = Camera(K=K, R=camera.R, t=camera.t, width=W * s, height=H * s, dist=camera.dist)
+    gs = rasterize(geom, cam_s)
+    v, u = np.nonzero(edge)
+    jj, ii = np.divmod(np.arange(s * s), s)
+    rows = (v[:, None] * s + jj[None]).reshape(-1)
+    cols = (u[:, None] * s + ii[None]).reshape(-1)
+    take = lambda a: np.asarray(a)[rows, cols]
+    sv = take(gs.valid)
+    sub = Surface.from_points(take(gs.position_internal), take(gs.normal), take(gs.tri_id), sv)
+    if geom.num_triangles >= 256:
+        sub = sub.with_index(geom)
+    _, _, sst, spt = bake_surface(sub, geom, lighting, dataclasses.replace(options, sky_samples=0))
+    n = sv.reshape(-1, s * s).sum(1)
+    ok = n > 0
+    flat = (v * W + u)[ok]
+    for arr, sub_t in ((st, np.asarray(sst)), (pt, np.asarray(spt))):
+        for i in range(arr.shape[0]):
+            mean = sub_t[i].reshape(-1, s * s).sum(1)[ok] / n[ok]
+            arr[i, flat] = mean
+    return int(ok.sum())
+
+
 def bake(gb: GBuffer, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions(),
-         surf: Surface | None = None, sky=None) -> Bake:
+         surf: Surface | None = None, sky=None, camera=None) -> Bake:
     """Bake the original irradiance map ``I_o`` of the photo's pixels (once, offline).
 
     ``surf``: the G-buffer's samples if already made (:func:`surface_from_gbuffer`, with its
     shadow index), so :func:`~relightjax.pipeline.prepare` builds them once for the bake and
     the Relighter. ``sky (H * W,)``: a sky visibility to use instead of the options' (the
-    escaped share of the indirect light's gather rays, :func:`with_indirect`)."""
+    escaped share of the indirect light's gather rays, :func:`with_indirect`). ``camera``: the
+    G-buffer's camera, for the footprint of shadow-edge pixels (:func:`refine_footprint`)."""
     H, W = gb.shape
     surf = surface_from_gbuffer(gb, geom) if surf is None else surf
     I, sky, st, pt = bake_surface(surf, geom, lighting, options, sky=sky)
+    if camera is not None and options.footprint > 1 and options.shadows:
+        st, pt = np.array(st), np.array(pt)
+        if refine_footprint(st, pt, gb, geom, camera, lighting, options):
+            st, pt = jnp.asarray(st), jnp.asarray(pt)
+            I = _combine(lighting.ambient, sky, lighting.sun_irradiance, st, lighting.point_intensity, pt).T
     return Bake(irradiance=I.reshape(H, W, 3), sky=sky.reshape(H, W), sun_terms=st.reshape(lighting.num_suns, H, W),
                 point_terms=pt.reshape(lighting.num_points, H, W), lighting=lighting, sun_samples=options.sun_samples,
                 sky_samples=options.sky_samples)

@@ -160,11 +160,11 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
     info: dict = {"mode": interreflection, "on": False}
     topts = transport_options if transport_options is not None else transport_options_of(scene)
     if interreflection == "off":
-        baked = bake(gb, geom, lo, options, surf=surf)
+        baked = bake(gb, geom, lo, options, surf=surf, camera=scene.camera)
     else:
         t0 = time.perf_counter()
         on = interreflection == "on"
-        direct = bake(gb, geom, lo, options, surf=surf)  # the unit terms, once (the sky is replaced)
+        direct = bake(gb, geom, lo, options, surf=surf, camera=scene.camera)  # once (the sky is replaced)
         if not on:
             probe = dataclasses.replace(transport.PROBE, part_reflectance=topts.part_reflectance, seed=topts.seed)
             _, est = _bake_indirect(scene, gb, geom, direct, lo, options, probe, estimate_only=True)

@@ -77,7 +77,8 @@ class TransportOptions:
     reflectances (< 1, so the transfer converges); ``prior_reflectance``: hidden surfaces of a
     part nobody sees; ``part_reflectance``: ``{part_index: (r, g, b)}`` given reflectances
     (from scene.yaml's ``reflectance`` key); ``iterations``: fixed-point rounds of the
-    reflectance estimate; ``seed``: the Monte Carlo seed."""
+    reflectance estimate; ``screen_share``: the share of patches placed by the pixels that see
+    a surface instead of by its area; ``seed``: the Monte Carlo seed."""
 
     patches: int = 0
     patch_samples: int = 8
@@ -88,6 +89,7 @@ class TransportOptions:
     prior_reflectance: float = 0.5
     part_reflectance: tuple = ()
     iterations: int = 6
+    screen_share: float = 0.5
     seed: int = 0
 
     def check(self) -> "TransportOptions":
@@ -97,6 +99,8 @@ class TransportOptions:
         for k in ("patch_samples", "patch_rays", "gather_rays", "iterations"):
             if int(getattr(self, k)) < 1:
                 raise SceneError(f"expected a positive integer, got {getattr(self, k)!r}", key=f"interreflection.{k}")
+        if not 0.0 <= self.screen_share < 1.0:
+            raise SceneError(f"expected 0 <= screen_share < 1, got {self.screen_share!r}", key="interreflection.screen_share")
         for k in ("patches", "gather_stride"):
             if int(getattr(self, k)) < 0:
                 raise SceneError(f"expected 0 (automatic) or a positive integer, got {getattr(self, k)!r}",
@@ -167,9 +171,10 @@ def _reachable_sides(geom: Geometry, gb, tracer, rng, n: int = 16384, rays: int 
     return reach
 
 
-def _sample_sides(geom: Geometry, tri, nrm, area, n: int, rng) -> tuple:
-    """``n`` points stratified by area over the sides (systematic sampling along a Morton order of
-    the sides, so consecutive strata are spatially spread): ``(position, normal, tri)``."""
+def _sample_sides(geom: Geometry, tri, nrm, area, n: int, rng, return_side: bool = False) -> tuple:
+    """``n`` points stratified by ``area`` (any non-negative mass per side) over the sides
+    (systematic sampling along a Morton order of the sides, so consecutive strata are spatially
+    spread), uniform within a side: ``(position, normal, tri)`` (and the side index of each)."""
     v0, v1, v2 = (np.asarray(x, np.float64) for x in (geom.v0, geom.v1, geom.v2))
     c = (v0[tri] + v1[tri] + v2[tri]) / 3
     q = np.clip(((c + 1.0) * 511.5).astype(np.int64), 0, 1023)
@@ -186,7 +191,7 @@ def _sample_sides(geom: Geometry, tri, nrm, area, n: int, rng) -> tuple:
     s = np.sqrt(r1)
     b0, b1 = 1 - s, s * (1 - r2)
     p = b0[:, None] * v0[t] + b1[:, None] * v1[t] + (1 - b0 - b1)[:, None] * v2[t]
-    return p, nrm[pick], t
+    return (p, nrm[pick], t, pick) if return_side else (p, nrm[pick], t)
 
 
 class _Tracer:
@@ -228,7 +233,8 @@ class Layout:
     Patches ``M``: ``centre (M, 3)``, ``normal (M, 3)``, ``part (M,)``, ``area (M,)`` internal
     units; ``F (M, M)`` float32 form factors (row: receiver); ``sky (M,)`` patch sky
     visibility; sub-samples ``S``: ``sample_pos/nrm (S, 3)``, ``sample_tri (S,)``,
-    ``sample_patch (S,)``. Final gather ``Ng``: ``links (Ng, K)`` patch index per ray (``M`` for
+    ``sample_patch (S,)``, ``sample_weight (S,)`` (a patch's mean is the sum of its samples' values
+    times their weights). Final gather ``Ng``: ``links (Ng, K)`` patch index per ray (``M`` for
     escaped), ``gather_sky (Ng,)``; pixels ``N``: ``up_idx (N, 4)``, ``up_w (N, 4)``,
     ``pixel_patch (N,)`` (-1 background), ``pixel_sky (N,)``."""
 
@@ -242,6 +248,7 @@ class Layout:
     sample_nrm: np.ndarray
     sample_tri: np.ndarray
     sample_patch: np.ndarray
+    sample_weight: np.ndarray
     links: np.ndarray
     gather_sky: np.ndarray
     gather_pixel: np.ndarray
@@ -255,6 +262,17 @@ class Layout:
     @property
     def num_patches(self) -> int:
         return int(len(self.area))
+
+
+def _pixels_per_side(gb, geom: Geometry, tri_s, sign_s) -> np.ndarray:
+    """How many pixels see each side ``(tri_s, sign_s)``."""
+    tri = np.asarray(gb.tri_id).reshape(-1)
+    ok = tri >= 0
+    t = tri[ok]
+    pos = np.sum(np.asarray(gb.normal, np.float64).reshape(-1, 3)[ok] * np.asarray(geom.normal, np.float64)[t], 1) >= 0
+    T = geom.num_triangles
+    cnt = np.bincount(2 * t + np.where(pos, 0, 1), minlength=2 * T)
+    return cnt[2 * tri_s + np.where(sign_s > 0, 0, 1)].astype(np.float64)
 
 
 def _hits_to_patches(tree, tracer, tri, loc, D, M) -> np.ndarray:
@@ -286,15 +304,22 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     keep_s = reach[tri_s, np.where(sign_s > 0, 0, 1)]
     if not keep_s.any():
         raise SceneError("the camera sees no surface, which indirect light needs", key="camera")
-    tri_s, area_s = tri_s[keep_s], area_s[keep_s]
-    nrm_s = np.asarray(geom.normal, np.float64)[tri_s] * sign_s[keep_s][:, None]
+    tri_s, area_s, sign_s = tri_s[keep_s], area_s[keep_s], sign_s[keep_s]
+    nrm_s = np.asarray(geom.normal, np.float64)[tri_s] * sign_s[:, None]
     tm["sides_reachable"] = int(keep_s.sum())
     tm["sides_total"] = int(len(keep_s))
+    # patch density: half by world area, half by the pixels that see the side, so what the
+    # camera sees (a small card beside a 24 m ground) gets patches of its own
+    q = area_s / area_s.sum()
+    pix = _pixels_per_side(gb, geom, tri_s, sign_s)
+    if pix.sum() > 0:
+        q = (1 - o.screen_share) * q + o.screen_share * pix / pix.sum()
     M0 = int(o.patches) or patch_count(float(area_s.sum()), H * W)
-    cp, cn, ct = _sample_sides(geom, tri_s, nrm_s, area_s, M0, rng)
+    cp, cn, ct = _sample_sides(geom, tri_s, nrm_s, q, M0, rng)
     part_t = np.asarray(geom.part)
     S = M0 * int(o.patch_samples)
-    sp, sn, st = _sample_sides(geom, tri_s, nrm_s, area_s, S, rng)
+    sp, sn, st, side = _sample_sides(geom, tri_s, nrm_s, q, S, rng, return_side=True)
+    wsamp = area_s[side] / (q[side] * S)  # each sample's share of the surface (importance weight)
     tree = cKDTree(_embed(cp, cn, part_t[ct]))
     _, a = tree.query(_embed(sp, sn, part_t[st]))
     keep = np.bincount(a, minlength=M0) > 0  # a centre with no sample is dropped, its cell merged
@@ -302,8 +327,8 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     M = len(cp)
     tree = cKDTree(_embed(cp, cn, part_t[ct]))
     _, a = tree.query(_embed(sp, sn, part_t[st]))
-    count = np.bincount(a, minlength=M).astype(np.float64)
-    area = count / S * float(area_s.sum())
+    area = np.bincount(a, wsamp, minlength=M)
+    sample_weight = wsamp / area[a]  # a patch's mean is the area-weighted mean of its samples
     tm["patches_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -314,10 +339,8 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     htri, hloc = tracer(Od, Dd)
     to = _hits_to_patches(tree, tracer, htri, hloc, Dd, M)
     src = np.repeat(a, r)
-    rays_per_patch = count * r
     F = np.zeros((M, M + 1), np.float64)
-    np.add.at(F, (src, to), 1.0)
-    F /= np.maximum(rays_per_patch, 1)[:, None]
+    np.add.at(F, (src, to), np.repeat(sample_weight / r, r))
     sky = F[:, M].copy()
     F = F[:, :M].astype(np.float32)
     tm["form_factors_s"] = time.perf_counter() - t0
@@ -366,7 +389,7 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     pixel_patch[valid.reshape(-1)] = pp
     pixel_sky = np.where(valid.reshape(-1), np.sum(up_w * gather_sky[up_idx], 1), 0.0)
     return Layout(centre=cp, normal=cn, part=part_t[ct], area=area, F=F, sky=sky, sample_pos=sp, sample_nrm=sn,
-                  sample_tri=st, sample_patch=a, links=links.astype(np.int32), gather_sky=gather_sky,
+                  sample_tri=st, sample_patch=a, sample_weight=sample_weight.astype(np.float32), links=links.astype(np.int32), gather_sky=gather_sky,
                   gather_pixel=g_pix, up_idx=up_idx.astype(np.int32), up_w=up_w.astype(np.float32),
                   pixel_patch=pixel_patch, pixel_sky=pixel_sky.astype(np.float32), stride=s, timings=tm)
 
@@ -419,14 +442,14 @@ class Transport(eqx.Module):
     gather points of ``K`` rays, ``N`` pixels.
 
     ``samples``: the sub-samples as a shadow-ray :class:`~relightjax.irradiance.Surface`;
-    ``sample_patch (S,)``; ``inv_count (M,)``; ``sky (M,)`` patch sky visibility;
+    ``sample_patch (S,)``; ``sample_weight (S,)``; ``sky (M,)`` patch sky visibility;
     ``op (3, M, M)`` the multi-bounce operator ``(I - rho F)^-1 rho`` per channel;
     ``links (Ng, K)`` (``M``: escaped); ``up_idx (4, N)``, ``up_w (4, N)`` pixel interpolation;
     ``reflectance (3, M)`` the patches' estimated reflectance."""
 
     samples: Surface
     sample_patch: Int[Array, " S"]
-    inv_count: Float[Array, " M"]
+    sample_weight: Float[Array, " S"]
     sky: Float[Array, " M"]
     op: Float[Array, "3 M M"]
     links: Int[Array, "Ng K"]
@@ -440,7 +463,8 @@ class Transport(eqx.Module):
 
     def patch_mean(self, per_sample: Float[Array, " S"]) -> Float[Array, " M"]:
         """Mean of a sub-sample quantity over each patch."""
-        return jax.ops.segment_sum(per_sample, self.sample_patch, num_segments=self.num_patches) * self.inv_count
+        return jax.ops.segment_sum(per_sample * self.sample_weight, self.sample_patch, num_segments=self.num_patches,
+                                   indices_are_sorted=False)
 
     def exitance(self, direct: Float[Array, "3 M"]) -> Float[Array, "3 M"]:
         """Multi-bounce exitance ``B = (I - rho F)^-1 rho D`` of the patches."""
@@ -463,7 +487,7 @@ class Transport(eqx.Module):
         return self.gather(self.exitance(direct))
 
 
-def sample_unit_terms(samples: Surface, sample_patch, inv_count, sky, geom: Geometry, lighting, sun_samples: int,
+def sample_unit_terms(samples: Surface, sample_patch, sample_weight, sky, geom: Geometry, lighting, sun_samples: int,
                       seed: int, shadows: bool = True) -> np.ndarray:
     """Unit direct terms of every light of ``lighting`` at the patches, in the Relighter's order
     (ambient = the patch's sky visibility, then suns with their discs as the bake samples them,
@@ -474,7 +498,8 @@ def sample_unit_terms(samples: Surface, sample_patch, inv_count, sky, geom: Geom
     o = BakeOptions(sun_samples=sun_samples, sky_samples=0, seed=seed, shadows=shadows)
     _, _, st, pt = bake_surface(samples, geom, lighting, o)
     M = int(np.asarray(sky).shape[0])
-    seg = lambda x: np.asarray(jax.ops.segment_sum(x, sample_patch, num_segments=M)) * np.asarray(inv_count)
+    wt = jnp.asarray(sample_weight, jnp.float32)
+    seg = lambda x: np.asarray(jax.ops.segment_sum(x * wt, sample_patch, num_segments=M))
     rows = [np.asarray(sky)] + [seg(st[i]) for i in range(st.shape[0])] + [seg(pt[j]) for j in range(pt.shape[0])]
     return np.stack(rows).astype(np.float64)
 
@@ -668,11 +693,9 @@ def operator(rho: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 def device_transport(lay: Layout, rho: np.ndarray) -> Transport:
     """The per-frame :class:`Transport` for a layout and patch reflectances ``(M, 3)``."""
-    M = lay.num_patches
-    cnt = np.bincount(lay.sample_patch, minlength=M).astype(np.float32)
     samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
     return Transport(samples=samples, sample_patch=jnp.asarray(lay.sample_patch, jnp.int32),
-                     inv_count=jnp.asarray(1.0 / np.maximum(cnt, 1.0)), sky=jnp.asarray(lay.sky, jnp.float32),
+                     sample_weight=jnp.asarray(lay.sample_weight), sky=jnp.asarray(lay.sky, jnp.float32),
                      op=jnp.asarray(operator(rho, lay.F)), links=jnp.asarray(lay.links, jnp.int32),
                      up_idx=jnp.asarray(lay.up_idx.T), up_w=jnp.asarray(lay.up_w.T),
                      reflectance=jnp.asarray(rho.T, jnp.float32))
@@ -749,9 +772,8 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
     samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
     if geom.num_triangles >= 256:
         samples = samples.with_index(geom)
-    cnt = np.bincount(lay.sample_patch, minlength=lay.num_patches).astype(np.float32)
-    inv = 1.0 / np.maximum(cnt, 1.0)
-    units_patch = sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), inv, lay.sky, geom, lighting,
+    units_patch = sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), lay.sample_weight, lay.sky,
+                                    geom, lighting,
                                     bake_options.sun_samples, bake_options.seed, bake_options.shadows)
     w = light_weights(lighting).astype(np.float64)
     units_px = np.concatenate([lay.pixel_sky[None].astype(np.float64), np.asarray(sun_terms_px, np.float64),
@@ -766,7 +788,7 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
         return None, lay.pixel_sky, est
     t0 = time.perf_counter()
     tr = device_transport(lay, est.reflectance)
-    tr = Transport(samples=samples, sample_patch=tr.sample_patch, inv_count=tr.inv_count, sky=tr.sky, op=tr.op,
+    tr = Transport(samples=samples, sample_patch=tr.sample_patch, sample_weight=tr.sample_weight, sky=tr.sky, op=tr.op,
                    links=tr.links, up_idx=tr.up_idx, up_w=tr.up_w, reflectance=tr.reflectance)
     t_op = time.perf_counter() - t0
     terms = jnp.stack([_indirect(tr, jnp.asarray(np.broadcast_to(u, (3, len(u))), jnp.float32)) for u in units_patch])

@@ -160,8 +160,7 @@ def forward(geom, gb, lay, lighting, opts, bounce=True):
     H, W = gb.shape
     d = bake(gb, geom, lighting, opts, sky=lay.pixel_sky)
     samples = tp.Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
-    cnt = np.bincount(lay.sample_patch, minlength=lay.num_patches)
-    units = tp.sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), 1.0 / np.maximum(cnt, 1), lay.sky,
+    units = tp.sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), lay.sample_weight, lay.sky,
                                  geom, lighting, opts.sun_samples, opts.seed)
     Dm = np.einsum("lc,lm->mc", tp.light_weights(lighting), units)
     R = np.array([RHO[int(p)] for p in lay.part])
@@ -205,7 +204,7 @@ def test_reflectance_recovered_and_energy_conserved(world):
     assert np.median(rel) < 5e-3 and np.quantile(rel, 0.9) < 0.03 and rel.max() < 0.15
     assert est.clamped == 0 and est.residual < 1e-6
     # no patch reflects more than it receives
-    units = tp.sample_unit_terms(ind.transport.samples, ind.transport.sample_patch, np.asarray(ind.transport.inv_count),
+    units = tp.sample_unit_terms(ind.transport.samples, ind.transport.sample_patch, lay.sample_weight,
                                  lay.sky, geom, LO, 1, 0)
     Dm = np.einsum("lc,lm->mc", tp.light_weights(LO), units)
     received = Dm + lay.F.astype(np.float64) @ est.exitance
