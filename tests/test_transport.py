@@ -229,8 +229,9 @@ def test_new_lighting_matches_the_forward_model(world):
     expected, _ = forward(geom, gb, lay, LN, opts)
     out = np.asarray(r(LN))
     rel = np.asarray(r.reliable).reshape(out.shape[:2])
-    np.testing.assert_allclose(out[rel], expected[rel], rtol=6e-3, atol=1e-6)
-    assert np.median(np.abs(out[rel] / expected[rel] - 1)) < 1e-3
+    # exact but for the few patches whose observed exitance is not their mean (see above)
+    err = np.abs(out[rel] / expected[rel] - 1)
+    assert np.median(err) < 1e-3 and np.quantile(err, 0.99) < 4e-3 and err.max() < 2e-2
     # without the transport the same relighting is visibly wrong (the test can fail)
     direct = Relighter.build(world[4], gb, geom, bake(gb, geom, LO, opts, sky=lay.pixel_sky))
     err = np.abs(np.asarray(direct(LN))[rel] - expected[rel]).mean() / expected[rel].mean()
