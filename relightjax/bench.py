@@ -258,34 +258,42 @@ def bench_lightings(scene: Scene, base: Lighting) -> dict:
             "sun_moved_deg": deg}
 
 
-def timed_prepare(scene: Scene, base: Lighting, options: BakeOptions = BakeOptions()):
+def timed_prepare(scene: Scene, base: Lighting, options: BakeOptions = BakeOptions(), interreflection: str = "off"):
     """:func:`~relightjax.pipeline.prepare` timed (wall, ``block_until_ready`` on the whole
     Relighter). Returns ``(prepared, seconds)``."""
     from .pipeline import prepare
 
     t0 = time.perf_counter()
-    prep = prepare(scene, original=base, options=options)
+    prep = prepare(scene, original=base, options=options, interreflection=interreflection)
     jax.block_until_ready(prep.relighter)
     return prep, time.perf_counter() - t0
 
 
 def bench_scene(scene: Scene, base: Lighting | None = None, frames: int = 20,
-                options: BakeOptions = BakeOptions(), cases=("sun_moved", "intensity_only", "point_added")) -> dict:
+                options: BakeOptions = BakeOptions(), cases=("sun_moved", "intensity_only", "point_added"),
+                interreflection: str = "off") -> dict:
     """:func:`run_bench` on a loaded (or synthetic, or rescaled) :class:`Scene`; returns the
-    result dict and keeps the prepared pipeline under the key ``"_prepared"``."""
+    result dict and keeps the prepared pipeline under the key ``"_prepared"``.
+    ``interreflection``: the mode of :func:`~relightjax.pipeline.prepare` (``off``: the paper's
+    direct model, what the peer benchmarks compare)."""
     base = base if base is not None else scene.lighting
     if base is None:
         raise SceneError("the scene has no 'lighting' block and no --lighting was given: the benchmark needs "
                          "a base lighting to bake", path=scene.path, key="lighting")
     if int(frames) < 1:
         raise SceneError(f"expected at least 1 frame, got {frames}", key="--frames")
-    prep, bake_s = timed_prepare(scene, base, options)
+    prep, bake_s = timed_prepare(scene, base, options, interreflection)
     H, W = prep.gbuffer.shape
     out = {"bake_s": bake_s, "width": int(W), "height": int(H), "triangles": int(scene.mesh.num_triangles),
            "pixels": int(W * H), "valid_pixels": int(np.asarray(prep.gbuffer.valid).sum()),
            **machine_info(), "frames": int(frames), "scene": scene.path,
            "base_suns": base.num_suns, "base_points": base.num_points,
-           "bake_sun_samples": options.sun_samples, "bake_sky_samples": options.sky_samples}
+           "bake_sun_samples": options.sun_samples, "bake_sky_samples": options.sky_samples,
+           "interreflection_mode": interreflection, "interreflection_on": bool(prep.interreflection.get("on", False))}
+    if prep.interreflection.get("on"):
+        ir = prep.interreflection
+        out["transport"] = {k: ir[k] for k in ("patches", "samples", "gather_points", "gather_rays", "rays",
+                                               "indirect_share", "timings") if k in ir}
     lights = bench_lightings(scene, base)
     out["sun_moved_deg"] = lights["sun_moved_deg"]
     r = prep.relighter
@@ -306,12 +314,14 @@ def public(result: dict) -> dict:
 
 
 def run_bench(scene_path, lighting_path=None, frames: int = 20, *, options: BakeOptions = BakeOptions(),
-              scale_mp: float | None = None, json_path=None) -> dict:
+              scale_mp: float | None = None, json_path=None, interreflection: str = "off") -> dict:
     """Benchmark the scene bundle at ``scene_path`` (see the module docstring).
 
     ``lighting_path``: the base lighting (default: the scene's own ``lighting``); ``scale_mp``:
     rerun at about that many megapixels (:func:`scaled_scene`); ``json_path``: also write the
-    result there (atomically). Returns a JSON-serialisable dict with :data:`CONTRACT_KEYS`.
+    result there (atomically); ``interreflection``: ``off``/``on``/``auto``, or ``both``: the
+    top level is ``off`` and ``result["interreflection"]`` the same benchmark with ``on``, in
+    the same run. Returns a JSON-serialisable dict with :data:`CONTRACT_KEYS`.
     """
     from .scene import load_lighting, load_scene
 
@@ -325,7 +335,14 @@ def run_bench(scene_path, lighting_path=None, frames: int = 20, *, options: Bake
     load_s = time.perf_counter() - t0
     if scale_mp is not None:
         scene = scaled_scene(scene, scale_mp)
-    res = public(bench_scene(scene, base, frames, options))
+    if interreflection not in ("off", "on", "auto", "both"):
+        raise SceneError(f"expected off, on, auto or both, got {interreflection!r}", key="--interreflection")
+    res = public(bench_scene(scene, base, frames, options, interreflection="off" if interreflection == "both"
+                             else interreflection))
+    if interreflection == "both":
+        on = public(bench_scene(scene, base, frames, options, interreflection="on"))
+        res["interreflection"] = {k: on[k] for k in on if k.startswith(("frame_ms_", "bake_s", "transport",
+                                                                         "details"))}
     res["load_s"] = load_s
     res["lighting"] = os.fspath(lighting_path) if lighting_path is not None else "scene"
     if json_path is not None:
@@ -360,7 +377,7 @@ def run_bench_cli(args) -> int:
     if args.scale_mp is not None and not (args.scale_mp > 0 and math.isfinite(args.scale_mp)):
         raise SceneError(f"expected a positive size in megapixels, got {args.scale_mp}", key="--scale-mp")
     res = run_bench(args.scene, args.lighting, args.frames, options=BakeOptions(sun_samples=args.sun_samples),
-                    scale_mp=args.scale_mp, json_path=args.json)
+                    scale_mp=args.scale_mp, json_path=args.json, interreflection=args.interreflection)
     print(f"{res['width']}x{res['height']} ({res['pixels'] / 1e6:.2f} MP), {res['triangles']} triangles, "
           f"{res['device']}, jax {res['jax_version']}, load {res['load_avg']}")
     print(f"  bake (geometry + G-buffer + bake + Relighter): {res['bake_s']:.2f} s")
@@ -368,6 +385,11 @@ def run_bench_cli(args) -> int:
         d = res["details"][case]
         print(f"  {case:15s} {d['median_ms']:9.2f} ms/frame (median of {d['n']}; min {d['min_ms']:.2f}, "
               f"compile {d['compile_s']:.2f} s)")
+    if "interreflection" in res:
+        on = res["interreflection"]
+        print(f"  interreflection on: bake {on['bake_s']:.2f} s; "
+              + ", ".join(f"{c} {on['frame_ms_' + c]:.2f} ms ({on['frame_ms_' + c] / res['frame_ms_' + c]:.2f}x off)"
+                          for c in ("sun_moved", "intensity_only", "point_added")))
     if args.json:
         print(f"wrote {args.json}")
     return 0
@@ -383,6 +405,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--sun-samples", type=int, default=64, help="sun-disc samples of the bake (default 64)")
     p.add_argument("--scale-mp", type=float, default=None,
                    help="rerun at about this many megapixels (camera K scaled, photo resized)")
+    p.add_argument("--interreflection", choices=("both", "off", "on", "auto"), default="both",
+                   help="indirect light in the benchmarked pipeline; 'both' (default) times off and on in one run")
     p.set_defaults(func=run_bench_cli)
 
 

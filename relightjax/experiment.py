@@ -28,7 +28,7 @@ __all__ = ["add_parser", "run_config", "resolve_config", "apply_overrides", "sca
 
 BUNDLED_PREFIX = "bundled:"
 BUNDLE_TARGET_PREFIX = "bundle:"
-_TOP_KEYS = ("name", "scene", "original", "bake", "resolution_scale", "targets", "sweep", "specular",
+_TOP_KEYS = ("name", "scene", "original", "interreflection", "bake", "resolution_scale", "targets", "sweep", "specular",
              "figures", "metrics")
 _BAKE_KEYS = ("sun_samples", "sky_samples", "seed")
 _TARGET_KEYS = ("name", "ambient", "lights", "gt")
@@ -127,6 +127,8 @@ def resolve_config(raw: dict, path) -> dict:
 
     out["original"] = "given" if d.get("original") is None else \
         ctx.choice(d["original"], "original", ("given", "fit", "crude"))
+    out["interreflection"] = "auto" if d.get("interreflection") is None else \
+        ctx.choice(d["interreflection"], "interreflection", ("auto", "on", "off"))
 
     b = {} if d.get("bake") is None else ctx.mapping(d["bake"], "bake")
     ctx.keys(b, _BAKE_KEYS, (), "bake")
@@ -465,9 +467,11 @@ def run_config(path, overrides=(), outdir: str | None = None) -> str:
     save_lighting(original, os.path.join(run_dir, "original_lighting.yaml"))
 
     t0 = time.perf_counter()
-    prep = prepare(scene, original=original, options=BakeOptions(**cfg["bake"]))
+    prep = prepare(scene, original=original, options=BakeOptions(**cfg["bake"]),
+                   interreflection=cfg.get("interreflection", "auto"))
     jax.block_until_ready(prep.relighter.albedo)
     timings["bake_s"] = time.perf_counter() - t0
+    metrics["interreflection"] = {k: v for k, v in prep.interreflection.items()}
     params = SpecularParams.create(names, cfg["specular"]) if cfg["specular"] else None
     valid = np.asarray(prep.gbuffer.valid)
     write_image(os.path.join(run_dir, "photo.png"), scene.photo)
