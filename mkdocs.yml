@@ -43,6 +43,7 @@ nav:
   - Light estimation: calibration.md
   - Validation against Mitsuba: validation.md
   - Accuracy: accuracy.md
+  - Interreflection: interreflection.md
   - Crude vs fitted: crude_vs_fitted.md
   - Performance: performance.md
   - Interactive viewer: viewer.md

@@ -12,7 +12,7 @@ variant: null
 direct_world: true
 out_dir: outputs/accuracy
 json: outputs/accuracy/interreflection.json
-markdown: docs/interreflection_tables.md
+markdown: docs/interreflection.md   # the tables between its <!-- tables --> markers
 bake:
   sun_samples: 64
   sky_samples: 0

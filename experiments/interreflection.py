@@ -25,6 +25,14 @@ except ImportError:  # run from a checkout without installing
     sys.path.insert(0, str(ROOT))
 
 
+def _tables(path: Path, text: str) -> None:
+    """Replace the tables between the page's ``<!-- tables -->`` markers."""
+    page = path.read_text()
+    head, _, rest = page.partition("<!-- tables -->")
+    _, _, tail = rest.partition("<!-- /tables -->")
+    path.write_text(head + "<!-- tables -->\n" + text + "<!-- /tables -->" + tail)
+
+
 def main(argv=None) -> int:
     from relightjax.reference import accuracy as acc
     from relightjax.reference import indirect_eval as ev
@@ -35,6 +43,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="transport option overrides")
     ap.add_argument("--json", help="write the JSON report here instead of the config's path")
     ap.add_argument("--no-docs", action="store_true", help="do not rewrite the markdown tables")
+    ap.add_argument("--from-json", help="only rewrite the docs' tables from this JSON report")
     a = ap.parse_args(argv)
     raw = yaml.safe_load(Path(a.config).read_text())
     transport = dict(raw.pop("transport", None) or {})
@@ -44,6 +53,10 @@ def main(argv=None) -> int:
         transport[k] = yaml.safe_load(v)
     cfg = acc.load_config(None, raw)
     cfg["transport"] = transport
+    if a.from_json:
+        rep = json.loads(Path(a.from_json).read_text())
+        _tables(ROOT / md, ev.markdown(rep))
+        return 0
     t0 = time.perf_counter()
     log = lambda m: print(f"{time.perf_counter() - t0:7.1f}s {m}", flush=True)
     rep = ev.run(cfg, scenes=a.scenes, log=log)
@@ -51,7 +64,7 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(rep, indent=1, default=float))
     if not a.no_docs:
-        (ROOT / md).write_text(ev.markdown(rep))
+        _tables(ROOT / md, ev.markdown(rep))
     print(f"wrote {out}")
     return 0
 

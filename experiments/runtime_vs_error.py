@@ -410,10 +410,10 @@ def evaluate_scene(name: str, bundle_dir: str, s: dict, cfg: dict, log=print) ->
                 # compile the G-buffer, the 1-sample bake and the Relighter build at this size
                 # first (untimed), so the timed bakes pay only what their own options compile
                 warmed.add(k)
-                _block(prepare(sc, options=BakeOptions(sun_samples=1, sky_samples=0)).relighter.albedo)
+                _block(prepare(sc, options=BakeOptions(sun_samples=1, sky_samples=0), interreflection="off").relighter.albedo)
 
             def run():
-                p = prepare(sc, options=BakeOptions(sun_samples=S, sky_samples=sky, seed=int(s["base"]["seed"])))
+                p = prepare(sc, options=BakeOptions(sun_samples=S, sky_samples=sky, seed=int(s["base"]["seed"])), interreflection="off")
                 _block((p.relighter.albedo, p.relighter.sun_terms_o, p.relighter.sky))
                 return p
 

@@ -61,7 +61,7 @@ MODES = ("auto", "on", "off")
 # auto: the indirect share of the photo's light below which the mode stays off, and the least
 # bounce_slope (1: the photo shows the bounce light the transport predicts, 0: it shows none)
 AUTO_MIN_SHARE = 0.03
-AUTO_MIN_SLOPE = 0.5
+AUTO_MIN_SLOPE = 0.3
 _LAMBDA = 0.5      # weight of the normal in the (position, normal, part) embedding (internal units)
 _PART_SEP = 16.0   # parts never share a patch
 

@@ -412,7 +412,7 @@ def evaluate_bundle(name: str, bundle_dir, s: dict, log=print, keep_images: bool
     names = list(ref["targets"])
     bake_opts = BakeOptions(**s["bake"])
     t0 = time.perf_counter()
-    prep = prepare(scene, options=bake_opts)
+    prep = prepare(scene, options=bake_opts, interreflection="off")  # the paper's direct model (see indirect_eval)
     jax.block_until_ready(prep.relighter.albedo)
     times = {"prepare_s": time.perf_counter() - t0}
     if log:
