@@ -136,9 +136,11 @@ def notebook_main(args) -> dict:
             "from relightjax.demo import demo_scene_path\nfrom relightjax.pipeline import prepare\n"
             "from relightjax.scene import load_scene\nfrom relightjax.view import Viewer\n"
             f"base = load_scene(demo_scene_path()) if {args.mesh!r} == 'demo' else synthetic_scene(5, 5)\n"
-            f"prep = prepare(scaled_scene(base, {args.mp!r}), options=BakeOptions(sun_samples={args.sun_samples}))\n"
+            f"prep = prepare(scaled_scene(base, {args.mp!r}), options=BakeOptions(sun_samples={args.sun_samples}), "
+            f"interreflection={args.interreflection!r})\n"
             "Viewer(prep)")
-    out = {"benchmark": "viewer", "front": "notebook (Voila)", "mesh": args.mesh, "mp": args.mp, **machine_info()}
+    out = {"benchmark": "viewer", "front": "notebook (Voila)", "mesh": args.mesh, "mp": args.mp,
+           "interreflection": args.interreflection, **machine_info()}
     with tempfile.TemporaryDirectory() as tmp:
         nbformat.write(nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(code)]),
                        os.path.join(tmp, "viewer.ipynb"))
@@ -186,6 +188,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--events", type=int, default=10000)
     ap.add_argument("--event-ms", type=float, default=2.0)
     ap.add_argument("--sun-samples", type=int, default=16)
+    ap.add_argument("--interreflection", choices=("auto", "on", "off"), default="auto")
     ap.add_argument("--front", choices=("page", "notebook"), default="page",
                     help="'notebook': the anywidget Viewer in a notebook served by Voila (latency only)")
     ap.add_argument("--json")
@@ -207,9 +210,10 @@ def main(argv=None) -> dict:
     base = load_scene(demo_scene_path()) if args.mesh == "demo" else synthetic_scene(5, 5)
     scene = scaled_scene(base, args.mp)
     t0 = time.perf_counter()
-    prep = prepare(scene, options=BakeOptions(sun_samples=args.sun_samples))
+    prep = prepare(scene, options=BakeOptions(sun_samples=args.sun_samples), interreflection=args.interreflection)
     jax.block_until_ready(prep.relighter.albedo)
-    out = {"benchmark": "viewer", "mesh": args.mesh, "width": scene.camera.width, "height": scene.camera.height,
+    out = {"benchmark": "viewer", "mesh": args.mesh, "interreflection": args.interreflection,
+           "interreflection_on": bool(getattr(prep, "interreflection", {}).get("on", False)), "width": scene.camera.width, "height": scene.camera.height,
            "triangles": int(scene.mesh.num_triangles), "prepare_s": time.perf_counter() - t0, **machine_info()}
     log(f"prepared {out['width']}x{out['height']}, {out['triangles']} triangles in {out['prepare_s']:.1f} s")
     session = ViewSession(prep)

@@ -36,7 +36,8 @@ TIMEOUT = 60  # s: the longest any single wait below may take (first compiles on
 
 @pytest.fixture(scope="module")
 def prep():
-    return prepare(load_scene(demo_scene_path()), options=BakeOptions(sun_samples=8))
+    # the paper's direct model: the protocol does not depend on interreflection, and the bake is 20 s faster
+    return prepare(load_scene(demo_scene_path()), options=BakeOptions(sun_samples=8), interreflection="off")
 
 
 @pytest.fixture

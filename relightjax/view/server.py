@@ -252,6 +252,9 @@ def add_parser(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
     p.add_argument("--save-dir", help="folder where 'save lighting' / 'save image' write (default: browser downloads)")
     p.add_argument("--sun-samples", type=int, default=64, help="sun-disc samples of the bake (default 64)")
+    p.add_argument("--interreflection", choices=("auto", "on", "off"), default="auto",
+                   help="multi-bounce indirect light, as for `relight` (default auto); 'off' (the paper's "
+                        "direct model) makes frames with moved lights faster")
     p.set_defaults(func=cmd_view)
 
 
@@ -282,7 +285,7 @@ def cmd_view(args) -> int:
     finally:
         probe.close()
     print("preparing the scene (rasterise, bake) ...", file=sys.stderr, flush=True)
-    prep = prepare(scene, options=BakeOptions(sun_samples=args.sun_samples))
+    prep = prepare(scene, options=BakeOptions(sun_samples=args.sun_samples), interreflection=args.interreflection)
     session = ViewSession(prep, lighting=start, save_dir=args.save_dir)
     server = ViewServer(session, host=args.host, port=args.port)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
