@@ -4,10 +4,11 @@ Security, as Jupyter does it for a local server:
 
 - a random token (``secrets.token_urlsafe``) is part of the printed URL and required on the page
   (``/?token=...``) and on the websocket (``/ws?token=...``); a wrong or missing one gets 403;
-- the websocket's ``Origin`` must be this server (``http://HOST:PORT``; a client that sends no
-  Origin, i.e. not a browser, is let through on the token alone), and the ``Host`` header must
-  name this server (against DNS rebinding), so another web page open in the same browser can
-  neither drive the viewer nor read its frames;
+- the websocket's ``Origin`` must be ``http://`` + its ``Host`` header, and the ``Host`` header
+  must name this server (``127.0.0.1``, ``localhost``, ``[::1]`` or the bound host with the port;
+  any host for a wildcard bind such as ``0.0.0.0``), against DNS rebinding; a client that sends
+  no Origin (not a browser) is let through on the token alone. So another web page open in the
+  same browser can neither drive the viewer nor read its frames;
 - "save" never takes a path from the page: files go to the browser as downloads, or into the
   folder given on the command line (``--save-dir``) under names the session chooses.
 
@@ -90,7 +91,6 @@ class ViewServer:
         self.port = self.sock.getsockname()[1]
         netloc = f"[{host}]" if ":" in host else host
         self.hosts = {f"{h}:{self.port}" for h in (netloc, "127.0.0.1", "localhost", "[::1]")}
-        self.origins = {f"http://{h}" for h in self.hosts}
         self._client = None  # the websocket currently attached
         self._server = None
         self._thread = None
@@ -130,8 +130,10 @@ class ViewServer:
 
         async def ws(websocket):
             origin = websocket.headers.get("origin")
+            # the page's origin is the server the browser asked for (its Host header), which must be
+            # this server: a page elsewhere (or a rebound DNS name) has another origin
             if (not self._token_ok(websocket.query_params.get("token")) or not self._host_ok(websocket.headers)
-                    or (origin is not None and origin not in self.origins)):
+                    or (origin is not None and origin != f"http://{websocket.headers.get('host')}")):
                 await websocket.close(code=1008)  # before accept: the handshake gets HTTP 403
                 return
             await websocket.accept()
