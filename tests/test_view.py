@@ -353,7 +353,8 @@ def test_cli_bad_input_is_one_sentence_and_exit_2(tmp_path):
 
 def test_cli_serves_and_stops_on_ctrl_c():
     p = subprocess.Popen([sys.executable, "-m", "relightjax.cli", "view", demo_scene_path(), "--port", "0",
-                          "--sun-samples", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                          "--sun-samples", "2", "--interreflection", "off"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = ""
         t_end = time.monotonic() + 180
