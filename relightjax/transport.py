@@ -78,7 +78,8 @@ class TransportOptions:
     part nobody sees; ``part_reflectance``: ``{part_index: (r, g, b)}`` given reflectances
     (from scene.yaml's ``reflectance`` key); ``iterations``: fixed-point rounds of the
     reflectance estimate; ``screen_share``: the share of patches placed by the pixels that see
-    a surface instead of by its area; ``seed``: the Monte Carlo seed."""
+    a surface instead of by its area; ``gather_filter``: the 3x3 filter of the gathered values
+    over grid neighbours on the same surface; ``seed``: the Monte Carlo seed."""
 
     patches: int = 0
     patch_samples: int = 8
@@ -90,6 +91,7 @@ class TransportOptions:
     part_reflectance: tuple = ()
     iterations: int = 6
     screen_share: float = 0.5
+    gather_filter: bool = True
     seed: int = 0
 
     def check(self) -> "TransportOptions":
@@ -235,7 +237,8 @@ class Layout:
     visibility; sub-samples ``S``: ``sample_pos/nrm (S, 3)``, ``sample_tri (S,)``,
     ``sample_patch (S,)``, ``sample_weight (S,)`` (a patch's mean is the sum of its samples' values
     times their weights). Final gather ``Ng``: ``links (Ng, K)`` patch index per ray (``M`` for
-    escaped), ``gather_sky (Ng,)``; pixels ``N``: ``up_idx (N, 4)``, ``up_w (N, 4)``,
+    escaped), ``gather_sky (Ng,)``, ``smooth_idx/smooth_w (Ng, 9)`` the filter of the gathered values
+    over grid neighbours on the same surface; pixels ``N``: ``up_idx (N, 4)``, ``up_w (N, 4)``,
     ``pixel_patch (N,)`` (-1 background), ``pixel_sky (N,)``."""
 
     centre: np.ndarray
@@ -258,6 +261,8 @@ class Layout:
     pixel_sky: np.ndarray
     stride: int
     timings: dict
+    smooth_idx: np.ndarray | None = None
+    smooth_w: np.ndarray | None = None
 
     @property
     def num_patches(self) -> int:
@@ -380,7 +385,8 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     Og = np.repeat(_offset(P[g_pix], Nn[g_pix]), K, 0)
     gtri, gloc = tracer(Og, Dg)
     links = _hits_to_patches(tree, tracer, gtri, gloc, Dg, M).reshape(-1, K)
-    gather_sky = np.mean(links == M, 1)
+    sm_idx, sm_w = _grid_filter(H, W, s, g_pix, P, Nn, part_px, depth, geom, fx, o.gather_filter)
+    gather_sky = np.sum(sm_w * np.mean(links == M, 1)[sm_idx], 1)
     tm["final_gather_s"] = time.perf_counter() - t0
     tm["rays"] = tracer.rays
 
@@ -388,10 +394,50 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     pixel_patch = np.full(H * W, -1, np.int64)
     pixel_patch[valid.reshape(-1)] = pp
     pixel_sky = np.where(valid.reshape(-1), np.sum(up_w * gather_sky[up_idx], 1), 0.0)
-    return Layout(centre=cp, normal=cn, part=part_t[ct], area=area, F=F, sky=sky, sample_pos=sp, sample_nrm=sn,
+    return Layout(smooth_idx=sm_idx.astype(np.int32), smooth_w=sm_w.astype(np.float32),
+                  centre=cp, normal=cn, part=part_t[ct], area=area, F=F, sky=sky, sample_pos=sp, sample_nrm=sn,
                   sample_tri=st, sample_patch=a, sample_weight=sample_weight.astype(np.float32), links=links.astype(np.int32), gather_sky=gather_sky,
                   gather_pixel=g_pix, up_idx=up_idx.astype(np.int32), up_w=up_w.astype(np.float32),
                   pixel_patch=pixel_patch, pixel_sky=pixel_sky.astype(np.float32), stride=s, timings=tm)
+
+
+def _same_surface(a, b, P, Nn, part, foot, s, geom):
+    """Pixels ``a`` and ``b`` (flat indices) on one part and plane, within 1.5 grid steps."""
+    ok = part[a] == part[b]
+    ok &= np.sum(Nn[a] * Nn[b], 1) > 0.9
+    ok &= np.abs(np.sum(Nn[b] * (P[a] - P[b]), 1)) * geom.scale <= 1.5 * s * foot[b] + 1e-9
+    return ok
+
+
+def _grid_filter(H, W, s, g_pix, P, Nn, part, depth, geom, fx, enabled: bool):
+    """A 3x3 tent filter (weights 4, 2, 1) over each grid gather point's grid neighbours on its
+    own surface: ``(idx (Ng, 9), w (Ng, 9))``, rows summing to 1; off-grid points and
+    ``enabled=False`` keep themselves only. It trades the final gather's noise (64 rays: ~1/8 of
+    the local variation) for a blur of at most one grid step inside a surface."""
+    Ng = len(g_pix)
+    idx = np.repeat(np.arange(Ng)[:, None], 9, 1)
+    w = np.zeros((Ng, 9))
+    w[:, 4] = 1.0
+    if not enabled or Ng == 0:
+        return idx, w
+    lookup = np.full(H * W, -1, np.int64)
+    lookup[g_pix] = np.arange(Ng)
+    v, u = np.divmod(g_pix, W)
+    on_grid = (v % s == 0) & (u % s == 0)
+    foot = depth / max(float(fx), 1e-9)
+    j = 0
+    for dv in (-s, 0, s):
+        for du in (-s, 0, s):
+            cv, cu = v + dv, u + du
+            inside = on_grid & (cv >= 0) & (cv < H) & (cu >= 0) & (cu < W)
+            c = np.where(inside, np.clip(cv, 0, H - 1) * W + np.clip(cu, 0, W - 1), 0)
+            k = np.where(inside, lookup[c], -1)
+            ok = (k >= 0) & _same_surface(c, g_pix, P, Nn, part, foot, s, geom)
+            wt = (2.0 if dv == 0 else 1.0) * (2.0 if du == 0 else 1.0)
+            idx[:, j] = np.where(ok, k, np.arange(Ng))
+            w[:, j] = np.where(ok, wt, 0.0) if (dv, du) != (0, 0) else wt
+            j += 1
+    return idx, w / w.sum(1, keepdims=True)
 
 
 def _interpolation(H, W, s, g_pix, valid, P, Nn, part, depth, geom, fx):
@@ -444,7 +490,8 @@ class Transport(eqx.Module):
     ``samples``: the sub-samples as a shadow-ray :class:`~relightjax.irradiance.Surface`;
     ``sample_patch (S,)``; ``sample_weight (S,)``; ``sky (M,)`` patch sky visibility;
     ``op (3, M, M)`` the multi-bounce operator ``(I - rho F)^-1 rho`` per channel;
-    ``links (Ng, K)`` (``M``: escaped); ``up_idx (4, N)``, ``up_w (4, N)`` pixel interpolation;
+    ``links (Ng, K)`` (``M``: escaped); ``smooth_idx/smooth_w (Ng, 9)`` the grid filter;
+    ``up_idx (4, N)``, ``up_w (4, N)`` pixel interpolation;
     ``reflectance (3, M)`` the patches' estimated reflectance."""
 
     samples: Surface
@@ -453,6 +500,8 @@ class Transport(eqx.Module):
     sky: Float[Array, " M"]
     op: Float[Array, "3 M M"]
     links: Int[Array, "Ng K"]
+    smooth_idx: Int[Array, "Ng 9"]
+    smooth_w: Float[Array, "Ng 9"]
     up_idx: Int[Array, "4 N"]
     up_w: Float[Array, "4 N"]
     reflectance: Float[Array, "3 M"]
@@ -477,6 +526,7 @@ class Transport(eqx.Module):
         # rows of 3 channels: gathering whole rows ran 2x faster than per-channel gathers
         Bz = jnp.concatenate([B.T, jnp.zeros((1, 3), B.dtype)], 0)  # (M + 1, 3), row M: escaped
         Eg = jnp.mean(Bz[self.links], axis=1)  # (Ng, 3)
+        Eg = jnp.einsum("nj,njc->nc", self.smooth_w, Eg[self.smooth_idx])  # the grid filter
         out = self.up_w[0][:, None] * Eg[self.up_idx[0]]
         for j in range(1, 4):
             out = out + self.up_w[j][:, None] * Eg[self.up_idx[j]]
@@ -528,6 +578,7 @@ class Estimate:
 def _gather_np(lay: Layout, B: np.ndarray) -> np.ndarray:
     Bz = np.concatenate([B, np.zeros((1, B.shape[1]))], 0)
     Eg = Bz[lay.links].mean(1)
+    Eg = np.einsum("nj,njc->nc", lay.smooth_w, Eg[lay.smooth_idx])
     return np.einsum("nk,nkc->nc", lay.up_w, Eg[lay.up_idx])
 
 
@@ -697,6 +748,7 @@ def device_transport(lay: Layout, rho: np.ndarray) -> Transport:
     return Transport(samples=samples, sample_patch=jnp.asarray(lay.sample_patch, jnp.int32),
                      sample_weight=jnp.asarray(lay.sample_weight), sky=jnp.asarray(lay.sky, jnp.float32),
                      op=jnp.asarray(operator(rho, lay.F)), links=jnp.asarray(lay.links, jnp.int32),
+                     smooth_idx=jnp.asarray(lay.smooth_idx), smooth_w=jnp.asarray(lay.smooth_w),
                      up_idx=jnp.asarray(lay.up_idx.T), up_w=jnp.asarray(lay.up_w.T),
                      reflectance=jnp.asarray(rho.T, jnp.float32))
 
@@ -789,7 +841,8 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
     t0 = time.perf_counter()
     tr = device_transport(lay, est.reflectance)
     tr = Transport(samples=samples, sample_patch=tr.sample_patch, sample_weight=tr.sample_weight, sky=tr.sky, op=tr.op,
-                   links=tr.links, up_idx=tr.up_idx, up_w=tr.up_w, reflectance=tr.reflectance)
+                   links=tr.links, smooth_idx=tr.smooth_idx, smooth_w=tr.smooth_w, up_idx=tr.up_idx, up_w=tr.up_w,
+                   reflectance=tr.reflectance)
     t_op = time.perf_counter() - t0
     terms = jnp.stack([_indirect(tr, jnp.asarray(np.broadcast_to(u, (3, len(u))), jnp.float32)) for u in units_patch])
     if not bool(jnp.all(jnp.isfinite(terms))):
