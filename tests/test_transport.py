@@ -342,3 +342,42 @@ def test_reflectance_key_reaches_the_transport(bundle):
     o = transport_options_of(sc)
     assert o.part_reflectance == ((sc.mesh.part_index("box"), (0.3, 0.5, 0.7)),)
     assert load_scene(bundle / "scene.yaml").reflectance is None
+
+
+# --------------------------------------------------------------------------- the demo's ghost
+
+def test_demo_old_shadow_ghost_shrinks():
+    """The bundled demo's box shadow under the original sun, lit under `sun_moved`: the paper's
+    model takes the brick wall's bounce light that lit it for albedo and paints a ghost there.
+    Measured against the bundle's Mitsuba truth on that crop. The issue's target is the crop
+    within 2 dB of the rest of the image; today's gap is ~10 dB (docs/interreflection.md,
+    Limits), so this asserts what is reached: auto turns the mode on, the crop gains >= 6 dB
+    over the paper's model, and the gap is <= 12 dB (it was 17 dB)."""
+    from relightjax.demo import demo_scene_path
+    from relightjax.io import read_image
+    from relightjax.irradiance import sun_term
+    from relightjax.metrics import psnr_srgb
+    from relightjax.pipeline import prepare
+    from relightjax.scene import load_lighting, load_scene
+    import os
+
+    sc = load_scene(demo_scene_path())
+    root = os.path.dirname(demo_scene_path())
+    lt = load_lighting(os.path.join(root, "targets", "sun_moved.yaml"))
+    gt = np.asarray(read_image(os.path.join(root, "gt", "sun_moved.exr")))
+    res = {}
+    for mode in ("off", "auto"):
+        p = prepare(sc, interreflection=mode)
+        H, W = p.gbuffer.shape
+        valid = np.asarray(p.gbuffer.valid)
+        cos_o = np.maximum(np.asarray(p.gbuffer.normal) @ np.asarray(sc.lighting.sun_direction[0]), 0)
+        old = np.asarray(p.bake.sun_terms[0])
+        new = np.asarray(sun_term(p.relighter.surf, lt.sun_direction[0], p.geometry)).reshape(H, W)
+        ghost = valid & (cos_o > 0.2) & (old < 0.05 * cos_o) & (new > 0.2)
+        assert ghost.sum() > 1000
+        out = np.asarray(p.relighter(lt))
+        res[mode] = (psnr_srgb(out, gt, ghost), psnr_srgb(out, gt, valid & ~ghost), p.interreflection["on"])
+    assert res["auto"][2] and not res["off"][2]
+    assert res["auto"][0] >= res["off"][0] + 6.0
+    assert res["auto"][1] - res["auto"][0] <= 12.0
+    assert res["auto"][1] >= res["off"][1]  # and the rest of the image gains too
