@@ -131,7 +131,7 @@ def _shadow_edges(term: np.ndarray, valid: np.ndarray, rel: float = 0.05) -> np.
 
 
 def refine_footprint(st, pt, gb: GBuffer, geom: Geometry, camera, lighting: Lighting, options: BakeOptions):
-    """Average each light's unit term over ``options.footprint``\ ^2 sub-pixels of the pixels on
+    """Average each light's unit term over ``options.footprint`` squared sub-pixels of the pixels on
     its shadow edges (the sub-pixels that see geometry; a sub-pixel of another surface counts,
     as in the photo). ``st (S, N)``, ``pt (P, N)`` numpy, changed in place; returns the count of
     refined pixels."""
