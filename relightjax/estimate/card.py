@@ -38,7 +38,7 @@ def _design(data: CardData, geom: Geometry, s):
     L = np.asarray(data.L, np.float64)
     rho = np.asarray(data.albedo, np.float64)
     s32 = jnp.asarray(s, jnp.float32)
-    term = np.asarray(sun_term(data.surf, s32, geom), np.float64)
+    term = np.asarray(dg._sun(data.surf, s32, geom), np.float64)
     ind = data.indirect
     if ind is None:
         sky, bounce, hid = np.ones_like(L), np.zeros_like(L), np.zeros_like(L)
@@ -94,17 +94,18 @@ def card_direction_uncertainty(fit: LightFit, data: CardData, geom: Geometry) ->
     flips, lit = dg.edge_resolution(data.surf, geom, s)
     pix = np.asarray(data.pixels)
     Hh, Ww = pix.max(0) + 2
-    img = np.full((Hh, Ww), -1, np.int8)
-    facing = (np.asarray(data.surf.normal).T @ s) > 0.1
-    img[pix[:, 0], pix[:, 1]] = np.where(facing, lit.astype(np.int8), -1)
-    e = ((img[:, 1:] >= 0) & (img[:, :-1] >= 0) & (img[:, 1:] != img[:, :-1])).sum() + \
-        ((img[1:] >= 0) & (img[:-1] >= 0) & (img[1:] != img[:-1])).sum()
+    nrm = np.asarray(data.surf.normal).T
+    lit_img, facing, n_img = np.zeros((Hh, Ww), bool), np.zeros((Hh, Ww), bool), np.zeros((Hh, Ww, 3))
+    lit_img[pix[:, 0], pix[:, 1]] = lit
+    facing[pix[:, 0], pix[:, 1]] = (nrm @ s) > 0.1
+    n_img[pix[:, 0], pix[:, 1]] = nrm
+    e = 0.5 * float(dg.cast_edges(lit_img, facing, n_img).sum())  # both sides are marked
     cov_res = dg.resolution_covariance(flips, float(e)) if e > 0 else None
     out = dg.direction_summary(cov[6:8, 6:8], cov_res, s)
     amb = np.asarray(fit.lighting.ambient, np.float64)
     E = np.asarray(fit.lighting.sun_irradiance[0], np.float64)
     out.update(ambient_std=(amb * np.sqrt(np.maximum(np.diag(cov)[0:3], 0))).tolist(),
-               sun_std=(E * np.sqrt(np.maximum(np.diag(cov)[3:6], 0))).tolist(), edge_pixels=int(e),
+               sun_std=(E * np.sqrt(np.maximum(np.diag(cov)[3:6], 0))).tolist(), edge_pixels=int(round(e)),
                covariance_kind="tile sandwich" if cov is cov_sw else "MAD noise")
     return out
 
@@ -157,15 +158,7 @@ def fit_card(data: CardData, geom: Geometry, init: Lighting | None = None, up=(0
     s = np.asarray(fit.sun_direction, np.float64)
     lighting = fit.lighting
     if sun is not None:  # Gaussian prior on the direction, combined in the tangent plane at s
-        C = np.asarray(unc["sun_covariance_tangent"])
-        _, e1, e2 = dg._basis(s)
-        p = np.asarray(sun, np.float64) / np.linalg.norm(sun)
-        tp = np.array([p @ e1, p @ e2]) / max(p @ s, 1e-9)
-        Cp = np.eye(2) * math.radians(sun_std_deg) ** 2
-        Cpost = np.linalg.inv(np.linalg.pinv(C) + np.linalg.inv(Cp))
-        t = Cpost @ (np.linalg.inv(Cp) @ tp)
-        s = s + t[0] * e1 + t[1] * e2
-        s = s / np.linalg.norm(s)
+        s, Cpost = dg.combine_prior(s, np.asarray(unc["sun_covariance_tangent"]), sun, sun_std_deg)
         amb, E, cov, _ = fit_intensities(data, geom, s, weight=fit.weight)
         lighting = Lighting.create(ambient=amb, suns=[(s, E, angular_diameter_deg)])
         unc.update(dg.direction_summary(Cpost, None, s))

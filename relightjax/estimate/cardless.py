@@ -6,8 +6,9 @@ albedo per part ``rho_p`` (a nuisance parameter). Two things in the photo are in
 - *where* the shadows are. For a sun direction ``s`` the hard sun term ``t = max(0, n.s) V(s)``
   splits each part into lit and shadowed pixels; per part the luminance is fitted by
   ``a_p + b_p t`` (closed form, ``b_p >= 0``) and the direction with the smallest summed
-  residual wins: ~1500 hemisphere directions on a coarse pixel grid, the best few refined on
-  three finer grids (radius 4, 1.2 and 0.4 degrees) on a denser grid (:func:`search_sun`);
+  residual wins: ~800 hemisphere directions (about 6 degrees apart) on every 8th pixel, the best
+  three refined on three finer grids (radius 5, 1.5 and 0.4 degrees) on every 3rd and then every
+  2nd pixel (:func:`search_sun`);
 - *how much darker* the shadow is. A pixel pair across a shadow edge on the same plane of the
   same part (the shadowed pixel ``j`` within a few pixels of the lit ``i``, both away from the
   edge's mixed pixels) has the same albedo, so per channel
@@ -33,6 +34,7 @@ import numpy as np
 from ..calibrate import NotIdentifiable, hemisphere_grid
 from ..errors import SceneError
 from ..geometry import Geometry
+from ..accel import MIN_TRIANGLES
 from ..irradiance import Surface, sky_visibility, sun_term
 from ..lights import Lighting
 from ..raster import GBuffer
@@ -41,6 +43,7 @@ from . import diagnostics
 __all__ = ["SceneSamples", "scene_samples", "search_sun", "sun_sky_ratio", "fit_scene_lighting", "SceneFit"]
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
+sun_term_jit = jax.jit(sun_term, static_argnames=("shadows",))
 # the bounce light sets the absolute scale only where a scale 2x off is this much less likely
 # (-log likelihood units; a factor ~10 above "significant" for the pairs' spatial correlation)
 BOUNCE_SCALE_MIN = 20.0
@@ -56,6 +59,7 @@ class SceneSamples:
     part: np.ndarray
     pix: np.ndarray
     num_parts: int
+    stride: int = 1
 
     @property
     def size(self) -> int:
@@ -85,12 +89,24 @@ def scene_samples(photo, gb: GBuffer, geom: Geometry, usable: np.ndarray, stride
     N = np.asarray(gb.normal)[rows, cols]
     T = np.asarray(gb.tri_id)[rows, cols]
     surf = Surface.from_points(P.reshape(-1, 3), N.reshape(-1, 3), T.reshape(-1), ok.reshape(-1))
-    surf = surf.with_index(geom, rows.shape)
+    if geom.num_triangles < MIN_TRIANGLES:  # pad to a bucket: the jitted search compiles once per size
+        n = surf.size
+        m = max(4096, 1 << (n - 1).bit_length())
+        pad = lambda a, v: jnp.concatenate([a, jnp.full(a.shape[:-1] + (m - n,), v, a.dtype)], -1)  # noqa: E731
+        surf = Surface(position=pad(surf.position, 0.0), normal=pad(surf.normal, 0.0), tri=pad(surf.tri, -1),
+                       valid=pad(surf.valid, False))
+        P = np.concatenate([P.reshape(-1, 3), np.zeros((m - n, 3))])
+        ok = np.concatenate([ok.reshape(-1), np.zeros(m - n, bool)])
+        rows = np.concatenate([rows.reshape(-1), np.zeros(m - n, int)])
+        cols = np.concatenate([cols.reshape(-1), np.zeros(m - n, int)])
+    else:
+        surf = surf.with_index(geom, rows.shape)
+    rows, cols, ok = rows.reshape(-1), cols.reshape(-1), ok.reshape(-1)
     y = np.pi * np.asarray(photo, np.float32)[rows, cols].reshape(-1, 3)
     part = np.where(ok, np.asarray(gb.part)[rows, cols], -1).reshape(-1)
     num_parts = int(max(int(np.asarray(gb.part).max()) + 1, 1))
-    return SceneSamples(y=np.where(ok.reshape(-1, 1), y, 0.0), surf=surf, part=part,
-                        pix=np.stack([rows.reshape(-1), cols.reshape(-1)], 1), num_parts=num_parts)
+    return SceneSamples(y=np.where(ok[:, None], y, 0.0), surf=surf, part=part, pix=np.stack([rows, cols], 1),
+                        num_parts=num_parts, stride=stride)
 
 
 def _part_fit_cost(t, yl, seg, num_parts):
@@ -153,13 +169,13 @@ def _angle(a, b) -> float:
     return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0))))
 
 
-def search_sun(coarse: SceneSamples, mid: SceneSamples, fine: SceneSamples, geom: Geometry, up, n_grid: int = 1500,
+def search_sun(coarse: SceneSamples, mid: SceneSamples, fine: SceneSamples, geom: Geometry, up, n_grid: int = 800,
                keep: int = 3, prior=None):
     """The sun direction whose hard shadows best split the parts into two luminance levels.
 
-    ``prior``: ``(direction, std_deg)`` - the search is restricted to 4 sigma around it and the
-    cost gets ``+ sigma^2 angle^2 / std^2`` (``sigma^2`` the best cost per sample), i.e. a
-    Gaussian prior. Returns ``(s, info)``."""
+    ``prior``: ``(direction, std_deg)`` - the search is restricted to 4 sigma around it (the
+    prior itself is combined with the result by :func:`fit_scene_lighting`, with the search's
+    covariance). Returns ``(s, info)``."""
     up = np.asarray(up, np.float64)
     if prior is not None:
         p_dir, p_std = np.asarray(prior[0], np.float64), float(prior[1])
@@ -168,11 +184,7 @@ def search_sun(coarse: SceneSamples, mid: SceneSamples, fine: SceneSamples, geom
         dirs = hemisphere_grid(n_grid, up)
 
     def penal(D, c, n):
-        if prior is None:
-            return c
-        s2 = max(float(np.min(c)) / max(n, 1), 1e-30)
-        ang = np.array([_angle(d, p_dir) for d in D])
-        return c + s2 * (ang / p_std) ** 2
+        return c
 
     c = penal(dirs, direction_costs(dirs, coarse, geom), coarse.size)
     picked = []
@@ -184,7 +196,7 @@ def search_sun(coarse: SceneSamples, mid: SceneSamples, fine: SceneSamples, geom
     best, best_cost = None, np.inf
     for i in picked:
         s = dirs[i]
-        for radius, samp in ((4.0, mid), (1.2, mid), (0.4, fine)):
+        for radius, samp in ((5.0, mid), (1.5, mid), (0.4, fine)):
             D = cap_grid(s, radius, 63)
             cc = penal(D, direction_costs(D, samp, geom), samp.size)
             s, cs = D[int(np.argmin(cc))], float(np.min(cc))
@@ -332,7 +344,7 @@ def sun_sky_ratio(photo, gb: GBuffer, geom: Geometry, s, usable, camera=None, ra
         geom, gb.shape)
     H, W = gb.shape
     s32 = jnp.asarray(s, jnp.float32)
-    t_img = np.asarray(sun_term(surf, s32, geom)).reshape(H, W)
+    t_img = np.asarray(sun_term_jit(surf, s32, geom)).reshape(H, W)
     cos_img = np.asarray(gb.normal) @ np.asarray(s, np.float32)
     Li, Si = shadow_pairs(t_img, cos_img, np.asarray(gb.part), np.asarray(gb.normal), usable, seed=seed,
                           max_pairs=6000)
@@ -370,7 +382,8 @@ def sun_sky_ratio(photo, gb: GBuffer, geom: Geometry, s, usable, camera=None, ra
     bb = (lambda b: 0.0 * b) if amb_abs is None else (lambda b: b / amb_abs[None])
     rp = ((g(yi) / g(yj)) * (g(sky_j)[:, None] + bb(g(b_j))) - g(sky_i)[:, None] - bb(g(b_i))) / g(ti)[:, None]
     return r, info, dict(rp=rp, Li=g(Li), Si=g(Si), sky_i=g(sky_i), sky_j=g(sky_j), b_i=g(b_i), b_j=g(b_j),
-                         t_i=g(ti), t_img=t_img, facing=usable & (cos_img > 0.1), amb_abs=amb_abs)
+                         t_i=g(ti), t_img=t_img, facing=usable & (cos_img > 0.1), normal=np.asarray(gb.normal), surf=surf,
+                         amb_abs=amb_abs)
 
 
 @dataclasses.dataclass
@@ -445,6 +458,13 @@ def fit_scene_lighting(photo, gb: GBuffer, geom: Geometry, camera=None, up=(0.0,
     E = r * amb
     lt = Lighting.create(ambient=amb, suns=[(s, E, angular_diameter_deg)])
     unc = diagnostics.scene_uncertainty(fine, geom, s, pairs, r)
+    if sun is not None and sun_std_deg > 0:  # Gaussian prior x the shadows' Gaussian, in the tangent plane at s
+        s_post, cpost = diagnostics.combine_prior(s, np.asarray(unc["sun_covariance_tangent"]), sun, sun_std_deg)
+        if _angle(s_post, s) > 0.01:
+            s = s_post
+            r, rinfo, pairs = sun_sky_ratio(photo, gb, geom, s, usable, camera=camera, seed=seed)
+            info.update(rinfo)
+        unc.update(diagnostics.direction_summary(cpost, None, s))
     info.update(unc)
     info.update(scale_known=scale_known, scale_from=scale_from, sun_sky_ratio=r.tolist())
     return SceneFit(lighting=lt, sun_direction=s, ratio=r, scale_known=scale_known, scale_from=scale_from,

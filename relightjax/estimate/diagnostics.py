@@ -25,10 +25,13 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..irradiance import sun_term
+
+_sun = jax.jit(sun_term, static_argnames=("shadows",))
 from ..shadow import orthonormal_basis
 
 __all__ = ["EDGE_PX", "FAMILY_DEG", "sandwich_covariance", "edge_resolution", "identifiability",
@@ -37,6 +40,7 @@ __all__ = ["EDGE_PX", "FAMILY_DEG", "sandwich_covariance", "edge_resolution", "i
 EDGE_PX = 0.3  # 1-sigma shadow-edge position error, pixels (calibrated: module docstring)
 FAMILY_DEG = 10.0  # a direction axis this uncertain (1 sigma) is "not identified"
 TILE = 16
+H_DEG = 2.0  # the sun step of edge_resolution: edges move a few pixels (sub-pixel steps flip too few to count)
 
 
 def tiles_of(pix: np.ndarray, tile: int = TILE) -> np.ndarray:
@@ -74,7 +78,7 @@ def _basis(s):
     return s, e1, e2
 
 
-def edge_resolution(surf, geom, s, h_deg: float = 0.5, stride: int = 1):
+def edge_resolution(surf, geom, s, h_deg: float = H_DEG, stride: int = 1):
     """How far the cast-shadow edges move when the sun does: ``flips (4,)``, the number of pixels
     (samples ``surf`` on every ``stride``-th pixel, counts scaled to full resolution) whose hard sun
     term changes sign when the sun moves by ``+-h_deg`` along ``e1, e2, (e1 +- e2)/sqrt 2`` (the
@@ -82,20 +86,33 @@ def edge_resolution(surf, geom, s, h_deg: float = 0.5, stride: int = 1):
     shadows, not the terminator)."""
     s, e1, e2 = _basis(s)
     h = math.radians(h_deg)
-    lit0 = np.asarray(sun_term(surf, jnp.asarray(s, jnp.float32), geom)) > 0
+    lit0 = np.asarray(_sun(surf, jnp.asarray(s, jnp.float32), geom)) > 0
     facing = np.asarray(jnp.asarray(s, jnp.float32) @ surf.normal) > 0.1
     flips = []
     for a in (e1, e2, (e1 + e2) / math.sqrt(2), (e1 - e2) / math.sqrt(2)):
         n = 0.0
         for sign in (1.0, -1.0):
             d = s + sign * math.tan(h) * a
-            lit = np.asarray(sun_term(surf, jnp.asarray(d / np.linalg.norm(d), jnp.float32), geom)) > 0
+            lit = np.asarray(_sun(surf, jnp.asarray(d / np.linalg.norm(d), jnp.float32), geom)) > 0
             n += 0.5 * np.sum((lit != lit0) & facing)
         flips.append(n * stride * stride)
     return np.asarray(flips, np.float64), lit0
 
 
-def resolution_covariance(flips: np.ndarray, edge_len_px: float, h_deg: float = 0.5, edge_px: float = EDGE_PX):
+def cast_edges(lit: np.ndarray, facing: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """``(H, W) bool``: pixels on a cast-shadow edge - a lit and a shadowed 4-neighbour, both facing
+    the sun and on the same plane (a crease or a part boundary between lit and shadowed surfaces
+    does not move with the sun)."""
+    edge = np.zeros(lit.shape, bool)
+    for a, b in (((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                 ((slice(1, None), slice(None)), (slice(None, -1), slice(None)))):
+        e = (lit[a] != lit[b]) & facing[a] & facing[b] & (np.sum(normal[a] * normal[b], -1) > 0.999)
+        edge[a] |= e
+        edge[b] |= e
+    return edge
+
+
+def resolution_covariance(flips: np.ndarray, edge_len_px: float, h_deg: float = H_DEG, edge_px: float = EDGE_PX):
     """Direction covariance ``(2, 2)`` (radians^2, tangent basis) of an ``edge_px`` 1-sigma error in
     the shadow edges' position, from :func:`edge_resolution`'s flip counts along ``e1, e2,
     (e1 +- e2)/sqrt 2`` and the edges' length in pixels: the edges move ``flips / edge_len``
@@ -137,9 +154,24 @@ def direction_summary(cov_noise: np.ndarray, cov_res: np.ndarray | None, s) -> d
     big = lambda c: float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(c).max(), 0.0))))  # noqa: E731
     out = {"sun_std_deg": big(cov), "sun_std_noise_deg": big(cov_noise),
            "sun_std_resolution_deg": None if cov_res is None else big(cov_res),
-           "sun_covariance_tangent": cov.tolist(), "tangent_basis": [v.tolist() for v in _basis(s)[1:]]}
+           "sun_covariance_tangent": cov.tolist(), "tangent_basis": [v.tolist() for v in _basis(s)[1:]],
+           "cov_noise_tangent": np.asarray(cov_noise, np.float64).tolist(),
+           "cov_resolution_unit_tangent": None if cov_res is None else (np.asarray(cov_res) / EDGE_PX ** 2).tolist()}
     out.update(identifiability(cov, s))
     return out
+
+
+def combine_prior(s, cov2, prior, prior_std_deg: float):
+    """The product of the data's Gaussian (at ``s``, tangent covariance ``cov2``) and an isotropic
+    prior at ``prior`` of ``prior_std_deg``: ``(direction, posterior covariance)``."""
+    s, e1, e2 = _basis(s)
+    p = np.asarray(prior, np.float64) / np.linalg.norm(prior)
+    tp = np.array([p @ e1, p @ e2]) / max(p @ s, 1e-9)
+    Pi = np.eye(2) / math.radians(prior_std_deg) ** 2
+    cpost = np.linalg.inv(np.linalg.pinv(np.asarray(cov2, np.float64)) + Pi)
+    t = cpost @ (Pi @ tp)
+    d = s + t[0] * e1 + t[1] * e2
+    return d / np.linalg.norm(d), cpost
 
 
 def mahalanobis_deg(s_est, s_true, cov2) -> float:
@@ -201,7 +233,7 @@ def outlier_faces(data, geom, s, face, names, threshold: float = 0.25, min_pixel
     w = np.asarray(data.weight, np.float64).copy()
     L = np.asarray(data.L, np.float64)
     rho = np.asarray(data.albedo, np.float64)
-    term = np.asarray(sun_term(data.surf, jnp.asarray(s, jnp.float32), geom), np.float64)
+    term = np.asarray(_sun(data.surf, jnp.asarray(s, jnp.float32), geom), np.float64)
     ind = data.indirect
     if ind is None:
         sky, bounce, hid = np.ones_like(L), np.zeros_like(L), np.zeros_like(L)
@@ -268,13 +300,10 @@ def scene_uncertainty(fine, geom, s, pairs, r, n_boot: int = 200, seed: int = 0)
         sel = np.repeat(np.arange(len(rp)), wts)
         meds.append(np.median(rp[sel], 0))
     ratio_std = np.std(np.asarray(meds), 0)
-    t_img, facing = pairs["t_img"], pairs["facing"]
-    lit = t_img > 0
-    edge = np.zeros_like(lit)  # cast-shadow edges: a lit and a shadowed neighbour, both facing the sun
-    edge[:, 1:] |= (lit[:, 1:] != lit[:, :-1]) & facing[:, 1:] & facing[:, :-1]
-    edge[1:, :] |= (lit[1:, :] != lit[:-1, :]) & facing[1:, :] & facing[:-1, :]
-    flips, _ = edge_resolution(fine.surf, geom, s, stride=int(round(math.sqrt(t_img.size / max(fine.size, 1)))))
-    edge_len = float(edge.sum())
+    edge = cast_edges(pairs["t_img"] > 0, pairs["facing"], pairs["normal"])
+    # cast_edges marks both sides of an edge: its length in pixels is half the count
+    flips, _ = edge_resolution(pairs["surf"], geom, s)
+    edge_len = 0.5 * float(edge.sum())
     cov_res = resolution_covariance(flips, edge_len)
     out = direction_summary(np.zeros((2, 2)), cov_res, s)
     out.update(ratio_std=ratio_std.tolist(), edge_pixels=int(edge_len))
