@@ -194,35 +194,31 @@ class Relighter(eqx.Module):
         zero = lambda: jnp.zeros((M,), jnp.float32)
         any_new = jnp.zeros((), bool)
 
+        def light(same, k0, rgb, finite, term_fn):
+            """A cached original light (the first that matches) takes ``rgb`` as its weight;
+            another adds its direct light at the patches to the transport's input."""
+            nonlocal new, any_new
+            hit = jnp.zeros((), bool)
+            if same is not None:
+                hit = jnp.any(same)
+                first = same & (jnp.cumsum(same) == 1)
+                for k in range(same.shape[0]):
+                    W[k0 + k] = W[k0 + k] + jnp.where(first[k], rgb, 0.0)
+            ok = ~hit & finite
+            term = jax.lax.cond(ok, lambda: tr.patch_mean(term_fn()), zero)
+            new = new + rgb[:, None] * term[None, :]
+            any_new = any_new | ok
+
         for i in range(lighting.num_suns):
-            d, a, rgb = lighting.sun_direction[i], lighting.sun_angular_diameter_deg[i], lighting.sun_irradiance[i]
-            if S0:
-                same = jnp.all(self.sun_direction_o == d, -1) & (self.sun_diameter_o == a)
-                hit = jnp.any(same)
-                first = same & (jnp.cumsum(same) == 1)
-                for k in range(S0):
-                    W[1 + k] = W[1 + k] + jnp.where(first[k], rgb, 0.0)
-            else:
-                hit = jnp.zeros((), bool)
-            ok = ~hit & jnp.all(jnp.isfinite(d))
-            term = jax.lax.cond(ok, lambda: tr.patch_mean(sun_term(s, d, self.geom)), zero)
-            new = new + rgb[:, None] * term[None, :]
-            any_new = any_new | ok
+            d, a = lighting.sun_direction[i], lighting.sun_angular_diameter_deg[i]
+            same = (jnp.all(self.sun_direction_o == d, -1) & (self.sun_diameter_o == a)) if S0 else None
+            light(same, 1, lighting.sun_irradiance[i], jnp.all(jnp.isfinite(d)), lambda: sun_term(s, d, self.geom))
         for j in range(lighting.num_points):
-            p, rgb = lighting.point_position[j], lighting.point_intensity[j]
+            p = lighting.point_position[j]
             pi = to_internal_points(self.geom, p)
-            if P0:
-                same = jnp.all(self.point_position_o == p, -1)
-                hit = jnp.any(same)
-                first = same & (jnp.cumsum(same) == 1)
-                for k in range(P0):
-                    W[1 + S0 + k] = W[1 + S0 + k] + jnp.where(first[k], rgb, 0.0)
-            else:
-                hit = jnp.zeros((), bool)
-            ok = ~hit & jnp.all(jnp.isfinite(pi))
-            term = jax.lax.cond(ok, lambda: tr.patch_mean(point_term(s, pi, self.geom)), zero)
-            new = new + rgb[:, None] * term[None, :]
-            any_new = any_new | ok
+            same = jnp.all(self.point_position_o == p, -1) if P0 else None
+            light(same, 1 + S0, lighting.point_intensity[j], jnp.all(jnp.isfinite(pi)),
+                  lambda: point_term(s, pi, self.geom))
         E = combine_indirect(jnp.stack(W), self.indirect_o)
         if lighting.num_suns + lighting.num_points == 0:
             return E
