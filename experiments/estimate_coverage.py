@@ -162,3 +162,47 @@ def main(argv=None):
 
 if __name__ == "__main__":
     main()
+
+
+def coverage(rows, edge_px: float) -> dict:
+    """Coverage of the 2-sigma region for a given edge error (pixels): the covariance of each row is
+    rebuilt as noise + edge_px^2 x the resolution part per unit."""
+    from relightjax.estimate import diagnostics as dg
+
+    out = {}
+    for source in ("card", "scene"):
+        rs = [r for r in rows if r.get("source") == source and "sun_err_deg" in r]
+        if not rs:
+            continue
+        inside_m, inside_r, stds = [], [], []
+        for r in rs:
+            cov = np.asarray(r["cov_noise"] or np.zeros((2, 2)), float)
+            if r.get("cov_resolution_unit") is not None:
+                cov = cov + edge_px ** 2 * np.asarray(r["cov_resolution_unit"], float)
+            m = dg.mahalanobis_deg(r["s_est"], r["s_true"], cov)
+            std = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov).max(), 0))))
+            inside_m.append(m <= 2.4477)  # the 2-D 95% region (the 2-sigma equivalent)
+            inside_r.append(r["sun_err_deg"] <= 2 * std)
+            stds.append(std)
+        out[source] = {"cases": len(rs), "within_2sigma_region": float(np.mean(inside_m)),
+                       "err_within_2_std": float(np.mean(inside_r)), "median_std_deg": float(np.median(stds)),
+                       "median_err_deg": float(np.median([r["sun_err_deg"] for r in rs])),
+                       "max_err_deg": float(np.max([r["sun_err_deg"] for r in rs]))}
+        if source == "scene":
+            e = np.abs(np.concatenate([np.asarray(r["ratio_rel_err"]) for r in rs]))
+            z = np.concatenate([np.abs(np.asarray(r["ratio"]) - np.asarray(r["ratio_true"])) / np.asarray(r["ratio_std"])
+                                for r in rs])
+            out[source].update(ratio_median_abs_rel_err=float(np.median(e)), ratio_within_5pct=float(np.mean(e <= 0.05)),
+                               ratio_within_2sigma=float(np.mean(z <= 2)))
+        else:
+            z = np.concatenate([np.abs(np.asarray(r["ambient"]) - np.asarray(r["ambient_true"])) / np.asarray(r["ambient_std"])
+                                for r in rs] + [np.abs(np.asarray(r["sun"]) - np.asarray(r["sun_true"])) / np.asarray(r["sun_std"])
+                                                for r in rs])
+            out[source].update(rgb_within_2sigma=float(np.mean(z <= 2)))
+    return out
+
+
+def report(path="outputs/estimate/coverage.json", edge_values=(0.0, 0.05, 0.1, 0.2, 0.3)):
+    with open(path) as f:
+        rows = json.load(f)["rows"]
+    return {str(e): coverage(rows, e) for e in edge_values}

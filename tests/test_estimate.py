@@ -3,6 +3,7 @@ from time and place, honest uncertainties and faces no lighting explains."""
 
 import datetime as dt
 import math
+import os
 
 import jax.numpy as jnp
 import numpy as np
@@ -260,3 +261,77 @@ def test_black_card_face_is_found_excluded_and_named():
     # the fin's shadow on the remaining faces still places the sun, and the answer says how well
     err = angle_deg(fit.sun_direction, s)
     assert err < 2.5 and err < 2.5 * d["sun_std_deg"] and all(x > 0 for x in d["ambient_std"])
+
+
+# ----------------------------------------------------------------------------------- the capture key, CLI
+def _demo_copy(tmp_path, extra: str = "") -> str:
+    import shutil
+
+    from relightjax.demo import demo_scene_path
+
+    src = os.path.dirname(demo_scene_path())
+    for f in ("scene.glb", "photo.exr"):
+        shutil.copy(os.path.join(src, f), tmp_path / f)
+    text = open(os.path.join(src, "scene.yaml")).read()
+    (tmp_path / "scene.yaml").write_text(text + extra)
+    return str(tmp_path / "scene.yaml")
+
+
+def _time_for_elevation(el_deg, lat, lon, day="2024-06-21"):
+    """The afternoon UTC second at which the SPA puts the sun at ``el_deg`` (a search with pvlib)."""
+    import pandas as pd
+    import pvlib
+
+    t = pd.date_range(f"{day} 12:00", f"{day} 23:59:59", freq="1s", tz="UTC")
+    sp = pvlib.solarposition.get_solarposition(t, lat, lon, method="nrel_numpy")
+    after = sp["apparent_elevation"].values
+    i = int(np.argmax(after < el_deg))  # first second below it after local noon
+    return t[i].to_pydatetime(), float(sp["azimuth"].values[i])
+
+
+def test_capture_block_fixes_the_sun_and_the_card_fits_intensities(tmp_path):
+    """The demo's card photo with a capture block whose time and place put the sun where Mitsuba
+    had it: the direction is the SPA's (exactly: no fit) and the intensities come out within 5%."""
+    from relightjax.pipeline import estimate_lighting
+    from relightjax.scene import load_scene
+
+    s_true = np.array([-0.5492863912359816, -0.34954588533198816, 0.7590139224351744])
+    el = math.degrees(math.asin(s_true[2]))
+    t, az = _time_for_elevation(el, 55.68, 12.57)
+    # north chosen so that this azimuth points along the true sun's horizontal direction
+    phi = math.atan2(s_true[1], s_true[0]) + math.radians(az)  # north x up = east: horizontal angle = phi - az
+    north = [math.cos(phi), math.sin(phi), 0.0]
+    path = _demo_copy(tmp_path, f"capture:\n  time: {t.strftime('%Y-%m-%dT%H:%M:%SZ')}\n  latitude: 55.68\n"
+                                f"  longitude: 12.57\n  north: {north}\n  up: [0, 0, 1]\n")
+    scene = load_scene(path)
+    assert scene.capture["time"].tzinfo is not None and scene.capture["latitude"] == 55.68
+    lt, info = estimate_lighting(scene)
+    d = np.asarray(lt.sun_direction[0], float)
+    assert info["sun_from"] == "given (fixed)" and info["sun_position"]["method"].startswith("pvlib")
+    assert angle_deg(d, s_true) < 0.01
+    # the issue's target for a known sun: intensities within 5% (measured 3.2%, 3.4%, 3.1%)
+    np.testing.assert_allclose(np.asarray(lt.sun_irradiance[0]), scene.lighting.sun_irradiance[0], rtol=0.05)
+    np.testing.assert_allclose(np.asarray(lt.ambient), scene.lighting.ambient, rtol=0.1)
+
+
+@pytest.mark.parametrize("extra,argv,needle", [
+    ("capture:\n  time: '2024-06-21T12:00:00'\n", [], "capture.time"),
+    ("capture:\n  lat: 55.0\n", [], "capture"),
+    ("capture:\n  latitude: 95.0\n", [], "capture.latitude"),
+    ("capture:\n  north: [0, 0, 1]\n", [], "capture.north"),
+    ("", ["--time", "2024-06-21 12:00"], "--time"),
+    ("", ["--north", "1,0"], "--north"),
+    ("", ["--time", "2024-06-21T01:00:00Z", "--latitude", "55.7", "--longitude", "12.6"], "below the horizon"),
+    ("", ["--source", "card", "--sun-std-deg", "-1"], "--sun-std-deg"),
+])
+def test_fit_bad_capture_one_sentence_exit_2_no_output(tmp_path, capfd, extra, argv, needle):
+    from relightjax.cli import main
+
+    path = _demo_copy(tmp_path, extra)
+    out = tmp_path / "out.yaml"
+    capfd.readouterr()
+    rc = main(["fit", path, "-o", str(out), *argv])
+    _, err = capfd.readouterr()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err and needle in lines[0], err
+    assert not out.exists()

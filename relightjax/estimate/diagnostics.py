@@ -8,9 +8,11 @@
   tile bootstrap of the shadow fit. The *resolution* part: a hard shadow edge seen on pixels can
   only be placed to a fraction of a pixel whatever the noise, so :func:`edge_resolution` measures
   how many pixels the shadow edges move per radian of sun motion along each axis and adds an
-  edge-position error of :data:`EDGE_PX` pixels (1 sigma). ``EDGE_PX`` was set on the reference
-  bundles (docs/calibration.md, experiments/estimate_coverage.py) so that the true error falls
-  within the 2-sigma region in >= 90% of cases.
+  edge-position error of :data:`EDGE_PX` pixels (1 sigma). ``EDGE_PX`` was set on two reference
+  bundles (the demo and bright_yard) as the smallest value whose 2-sigma region holds the true
+  sun in >= 90% of their cases, and checked on a third (the courtyard; docs/calibration.md,
+  experiments/estimate_coverage.py). The sun/sky ratio's sigma likewise gets a relative floor
+  :data:`RATIO_REL_FLOOR` for the bounce and sky model's bias.
 - *Identifiability*: a 2 x 2 direction covariance whose largest axis is long (> :data:`FAMILY_DEG`)
   while the other is short means a one-parameter family of suns fits equally well (a flat
   card: the sun anywhere on a cone around its normal); :func:`identifiability` reports it with
@@ -37,7 +39,10 @@ from ..shadow import orthonormal_basis
 __all__ = ["EDGE_PX", "FAMILY_DEG", "sandwich_covariance", "edge_resolution", "identifiability",
            "direction_summary", "outlier_faces", "card_faces", "scene_uncertainty"]
 
-EDGE_PX = 0.3  # 1-sigma shadow-edge position error, pixels (calibrated: module docstring)
+EDGE_PX = 0.08  # 1-sigma shadow-edge position error, pixels (calibrated: module docstring)
+# the sun/sky ratio's model-error floor (relative, 1 sigma): the pairs' bootstrap counts only their
+# scatter, not the bounce and sky model's bias (calibrated like EDGE_PX: docs/calibration.md)
+RATIO_REL_FLOOR = 0.12
 FAMILY_DEG = 10.0  # a direction axis this uncertain (1 sigma) is "not identified"
 TILE = 16
 H_DEG = 2.0  # the sun step of edge_resolution: edges move a few pixels (sub-pixel steps flip too few to count)
@@ -299,12 +304,13 @@ def scene_uncertainty(fine, geom, s, pairs, r, n_boot: int = 200, seed: int = 0)
         wts = cnt[inv]
         sel = np.repeat(np.arange(len(rp)), wts)
         meds.append(np.median(rp[sel], 0))
-    ratio_std = np.std(np.asarray(meds), 0)
+    ratio_boot = np.std(np.asarray(meds), 0)
+    ratio_std = np.hypot(ratio_boot, RATIO_REL_FLOOR * np.asarray(r, np.float64))
     edge = cast_edges(pairs["t_img"] > 0, pairs["facing"], pairs["normal"])
     # cast_edges marks both sides of an edge: its length in pixels is half the count
     flips, _ = edge_resolution(pairs["surf"], geom, s)
     edge_len = 0.5 * float(edge.sum())
     cov_res = resolution_covariance(flips, edge_len)
     out = direction_summary(np.zeros((2, 2)), cov_res, s)
-    out.update(ratio_std=ratio_std.tolist(), edge_pixels=int(edge_len))
+    out.update(ratio_std=ratio_std.tolist(), ratio_std_bootstrap=ratio_boot.tolist(), edge_pixels=int(edge_len))
     return out
