@@ -75,12 +75,15 @@ def test_other_metrics(report):
 def test_the_gap_is_pixel_footprint(report):
     """Baking both lightings on 2x2 sub-pixels (ratio of pixel averages, as Mitsuba's pixels
     average their area) closes most of the gap; soft target shadows barely matter. Measured at
-    TINY: sun_moved ours 24.32 -> soft 24.36 -> soft 2x2 25.48 (oracle 25.69); sun_low 28.51 ->
-    28.51 -> 30.06 (oracle 30.49)."""
+    TINY before the bake's footprint of shadow-edge pixels (BakeOptions.footprint): sun_moved
+    ours 24.32 -> soft 24.36 -> soft 2x2 25.48 (oracle 25.69); sun_low 28.51 -> 28.51 -> 30.06
+    (oracle 30.49). With it ours is 25.25 on sun_moved: the original lighting's shadow edges
+    were most of that gap, the target's (still sampled at pixel centres) the rest."""
     for target in ("sun_moved", "sun_low"):
         m = _m(report, "courtyard", target)
         d = m["diagnostics"]
-        assert d["ours_ss_soft"]["psnr"] >= m["ours"]["psnr"] + 0.7, (target, d)
+        assert d["ours_ss_soft"]["psnr"] >= m["ours"]["psnr"] - 0.1, (target, d)
+        assert m["ours"]["psnr"] >= {"sun_moved": 24.32, "sun_low": 28.51}[target] + 0.4, (target, m["ours"])
         assert abs(d["ours_soft"]["psnr"] - m["ours"]["psnr"]) < 0.3, (target, d)
         assert d["ours_ss_soft"]["psnr"] >= m["oracle"]["psnr"] - 0.8, (target, d)
 
