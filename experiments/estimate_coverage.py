@@ -206,3 +206,28 @@ def report(path="outputs/estimate/coverage.json", edge_values=(0.0, 0.05, 0.1, 0
     with open(path) as f:
         rows = json.load(f)["rows"]
     return {str(e): coverage(rows, e) for e in edge_values}
+
+
+def markdown(rows, edge_px: float = 0.08) -> str:
+    """Per-case table and the coverage summary (at ``edge_px``)."""
+    lines = ["| bundle | photo | condition | source | sun err (deg) | sun 1-sigma (deg) | in 2-sigma region | "
+             "sun/sky ratio err (R, G, B) | ambient / sun RGB err | s |", "|" + "---|" * 10]
+    from relightjax.estimate import diagnostics as dg
+
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['bundle'].split('/')[-1]} | {r['photo']} | {r['condition']} | {r['source']} | "
+                         f"failed: {r['error'][:60]} | | | | | |")
+            continue
+        cov = np.asarray(r["cov_noise"] or np.zeros((2, 2)), float)
+        if r.get("cov_resolution_unit") is not None:
+            cov = cov + edge_px ** 2 * np.asarray(r["cov_resolution_unit"], float)
+        std = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov).max(), 0))))
+        m = dg.mahalanobis_deg(r["s_est"], r["s_true"], cov)
+        ratio = ", ".join(f"{100 * e:+.0f}%" for e in r["ratio_rel_err"]) if "ratio_rel_err" in r else ""
+        rgb = (f"{100 * max(abs(x) for x in r['ambient_rel_err']):.1f}% / {100 * max(abs(x) for x in r['sun_rel_err']):.1f}%"
+               if "ambient_rel_err" in r else "")
+        lines.append(f"| {r['bundle'].split('/')[-1]} | {r['photo']} | {r['condition']} | {r['source']} | "
+                     f"{r['sun_err_deg']:.3f} | {std:.3f} | {'yes' if m <= 2.4477 else 'no'} | {ratio} | {rgb} | "
+                     f"{r['seconds']:.0f} |")
+    return "\n".join(lines)

@@ -309,7 +309,7 @@ def test_capture_block_fixes_the_sun_and_the_card_fits_intensities(tmp_path):
     d = np.asarray(lt.sun_direction[0], float)
     assert info["sun_from"] == "given (fixed)" and info["sun_position"]["method"].startswith("pvlib")
     assert angle_deg(d, s_true) < 0.01
-    # the target for a known sun: intensities within 5% (measured 3.2%, 3.4%, 3.1%)
+    # the target for a known sun: intensities within 5% (measured 3.2%, 3.2%, 3.1%)
     np.testing.assert_allclose(np.asarray(lt.sun_irradiance[0]), scene.lighting.sun_irradiance[0], rtol=0.05)
     np.testing.assert_allclose(np.asarray(lt.ambient), scene.lighting.ambient, rtol=0.1)
 

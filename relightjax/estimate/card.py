@@ -21,6 +21,8 @@ from . import diagnostics as dg
 
 __all__ = ["CardFit", "fit_card", "fit_intensities", "card_direction_uncertainty"]
 
+CARD_TILE = 4
+
 
 @dataclasses.dataclass
 class CardFit:
@@ -85,7 +87,9 @@ def card_direction_uncertainty(fit: LightFit, data: CardData, geom: Geometry) ->
     same sandwich."""
     M = data.size
     J, r = fit.jacobian, fit.residuals
-    tiles = np.tile(dg.tiles_of(np.asarray(data.pixels)), 3)
+    # clusters of CARD_TILE x CARD_TILE pixels: a card spans a few thousand pixels, and a sandwich
+    # needs many more clusters than its 8 parameters (16-pixel tiles gave ~20: degrees of spurious spread)
+    tiles = np.tile(dg.tiles_of(np.asarray(data.pixels), CARD_TILE), 3)
     cov_sw, cov_cl = dg.sandwich_covariance(J, r, tiles)
     # ravel order: log I_a (3), log E (3), t (2)
     pick = lambda c: c if np.linalg.eigvalsh(c[6:8, 6:8]).max() >= np.linalg.eigvalsh(cov_cl[6:8, 6:8]).max() else cov_cl  # noqa: E731
