@@ -99,6 +99,16 @@ def closed_room():
     return layout_of(V, F, P, cam)
 
 
+def test_device_gather_equals_the_reference_gather(closed_room):
+    """The frame's jitted gather (links, grid filter, 4-tap interpolation) against the numpy
+    one that the reflectance estimate uses, on random exitances."""
+    geom, gb, lay = closed_room
+    B = np.random.default_rng(1).uniform(0, 1, (lay.num_patches, 3))
+    tr = tp.device_transport(lay, np.full((lay.num_patches, 3), 0.5))
+    got = np.asarray(tr.gather(jnp.asarray(B.T, jnp.float32))).T
+    np.testing.assert_allclose(got, tp._gather_np(lay, B), rtol=1e-5, atol=1e-6)
+
+
 def test_closed_room_is_a_furnace(closed_room):
     """Every ray hits a wall, so F's rows sum to 1 and a uniform direct irradiance D on walls of
     reflectance rho gives exitance B = rho D / (1 - rho) (the geometric series of bounces) and
