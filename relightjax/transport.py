@@ -205,6 +205,11 @@ class _Tracer:
         V = np.stack([np.asarray(geom.v0), np.asarray(geom.v1), np.asarray(geom.v2)], 1).reshape(-1, 3)
         F = np.arange(len(V)).reshape(-1, 3)
         self.mesh = trimesh.Trimesh(V.astype(np.float64), F, process=False)
+        if type(self.mesh.ray).__module__.rsplit(".", 1)[-1] != "ray_pyembree":  # trimesh falls back silently
+            import warnings
+
+            warnings.warn("embreex is not installed: trimesh's fallback ray caster is ~50x slower; the "
+                          "indirect-light precompute will take minutes (pip install embreex)", stacklevel=2)
         self.normal = np.asarray(geom.normal, np.float64)
         self.part = np.asarray(geom.part)
         self.rays = 0
