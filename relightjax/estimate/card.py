@@ -91,9 +91,14 @@ def card_direction_uncertainty(fit: LightFit, data: CardData, geom: Geometry) ->
     # needs many more clusters than its 8 parameters (16-pixel tiles gave ~20: degrees of spurious spread)
     tiles = np.tile(dg.tiles_of(np.asarray(data.pixels), CARD_TILE), 3)
     cov_sw, cov_cl = dg.sandwich_covariance(J, r, tiles)
-    # ravel order: log I_a (3), log E (3), t (2)
-    pick = lambda c: c if np.linalg.eigvalsh(c[6:8, 6:8]).max() >= np.linalg.eigvalsh(cov_cl[6:8, 6:8]).max() else cov_cl  # noqa: E731
-    cov = pick(cov_sw)
+    # ravel order: log I_a (3), log E (3), t (2). The sandwich needs many clusters per parameter and
+    # a well-conditioned J^T J; on the reference cards it blew up where J^T J is nearly singular
+    # (degrees to 1e5 degrees), so the reported noise part is the MAD-noise covariance times the
+    # design effect of fully correlated residuals within a tile (pixels per tile), the sandwich
+    # kept as a diagnostic
+    n_tiles = len(np.unique(tiles[: M]))
+    deff = max(float(np.sum(np.asarray(fit.weight) > 0)) / max(n_tiles, 1), 1.0)
+    cov = cov_cl * deff
     s = np.asarray(fit.sun_direction, np.float64)
     flips, lit = dg.edge_resolution(data.surf, geom, s)
     pix = np.asarray(data.pixels)
@@ -110,7 +115,8 @@ def card_direction_uncertainty(fit: LightFit, data: CardData, geom: Geometry) ->
     E = np.asarray(fit.lighting.sun_irradiance[0], np.float64)
     out.update(ambient_std=(amb * np.sqrt(np.maximum(np.diag(cov)[0:3], 0))).tolist(),
                sun_std=(E * np.sqrt(np.maximum(np.diag(cov)[3:6], 0))).tolist(), edge_pixels=int(round(e)),
-               covariance_kind="tile sandwich" if cov is cov_sw else "MAD noise")
+               covariance_kind=f"MAD noise x design effect {deff:.1f}",
+               sun_std_sandwich_deg=float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov_sw[6:8, 6:8]).max(), 0.0)))))
     return out
 
 
