@@ -137,13 +137,15 @@ def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = No
 
 
 def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions = BakeOptions(),
-            interreflection: str = "auto", transport_options: TransportOptions | None = None) -> Prepared:
+            interreflection: str = "off", transport_options: TransportOptions | None = None) -> Prepared:
     """Rasterise the scene's camera, bake ``I_o`` under ``original`` (default: the scene's own
     ``lighting``) and build the :class:`Relighter`.
 
-    ``interreflection``: ``'off'`` (the paper's direct model), ``'on'`` (multi-bounce indirect
-    light in both ``I_o`` and ``I_r``, :mod:`relightjax.transport`) or ``'auto'`` (a cheap probe
-    of the transport decides, :func:`relightjax.transport.decide`). ``transport_options``: its
+    ``interreflection``: ``'off'`` (the paper's direct model; the default of this function, so a
+    library caller gets the cheap, predictable path unless asking), ``'on'`` (multi-bounce
+    indirect light in both ``I_o`` and ``I_r``, :mod:`relightjax.transport`) or ``'auto'`` (a
+    probe of the transport decides, :func:`relightjax.transport.decide`; the default of the
+    CLI's ``relight``, ``demo``, ``view`` and of configs). ``transport_options``: its
     settings (default: :class:`~relightjax.transport.TransportOptions` with the scene's
     ``reflectance`` values). What was decided and measured is in ``Prepared.interreflection``.
     """

@@ -20,6 +20,8 @@ test_cli.py. docs/stability.md lists every case with its test and the measured n
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import math
 import os
@@ -496,7 +498,8 @@ def tiny_demo():
     from relightjax.scene import load_scene
 
     scene = scale_scene(load_scene(demo_scene_path()), 0.2)  # 128 x 96
-    return prepare(scene, options=HARD)
+    # pixel centres only (footprint=1): the float64 reference samples them too
+    return prepare(scene, options=dataclasses.replace(HARD, footprint=1))
 
 
 def _targets():
@@ -553,7 +556,7 @@ X64_SCRIPT = textwrap.dedent("""
     from relightjax.pipeline import prepare
     from relightjax.scene import load_lighting, load_scene
     scene = scale_scene(load_scene(demo_scene_path()), 0.2)
-    prep = prepare(scene, options=BakeOptions(sun_samples=1))
+    prep = prepare(scene, options=BakeOptions(sun_samples=1, footprint=1))
     lt = load_lighting(os.path.join(os.path.dirname(demo_scene_path()), "targets", "point_light.yaml"))
     out = prep.relighter(lt)
     np.save(sys.argv[1], np.asarray(out))
