@@ -147,21 +147,39 @@ def refine_footprint(st, pt, gb: GBuffer, geom: Geometry, camera, lighting: Ligh
         edge |= _shadow_edges(arr[i].reshape(H, W), valid)
     if s <= 1 or not edge.any():
         return 0
-    K = np.asarray(camera.K, np.float64).copy()
-    # sub-pixel j of pixel u is centred at u - 1/2 + (j + 1/2)/s, i.e. at s u + j here
-    K[0, 0] *= s
-    K[1, 1] *= s
-    K[0, 2] = s * camera.K[0, 2] + (s - 1) / 2
-    K[1, 2] = s * camera.K[1, 2] + (s - 1) / 2
-    cam_s = Camera(K=K, R=camera.R, t=camera.t, width=W * s, height=H * s, dist=camera.dist)
-    gs = rasterize(geom, cam_s)
-    v, u = np.nonzero(edge)
+    v_all, u_all = np.nonzero(edge)
     jj, ii = np.divmod(np.arange(s * s), s)
-    rows = (v[:, None] * s + jj[None]).reshape(-1)
-    cols = (u[:, None] * s + ii[None]).reshape(-1)
-    take = lambda a: np.asarray(a)[rows, cols]
-    sv = take(gs.valid)
-    sub = Surface.from_points(take(gs.position_internal), take(gs.normal), take(gs.tri_id), sv)
+    # rasterised at s x resolution in bands of image rows that hold edge pixels, so memory stays
+    # at a band's worth (a whole 8 MP image at 2x is a 32 MP G-buffer)
+    band = max(1, min(H, (1 << 19) // max(W * s * s, 1)))
+    pos, nrm, tri, sv = [], [], [], []
+    order = []
+    for r0 in range(0, H, band):
+        sel = (v_all >= r0) & (v_all < r0 + band)
+        if not sel.any():
+            continue
+        h = min(band, H - r0)
+        K = np.asarray(camera.K, np.float64).copy()
+        # sub-pixel j of pixel u is centred at u - 1/2 + (j + 1/2)/s, i.e. at s u + j here
+        K[0, 0] *= s
+        K[1, 1] *= s
+        K[0, 2] = s * camera.K[0, 2] + (s - 1) / 2
+        K[1, 2] = s * (camera.K[1, 2] - r0) + (s - 1) / 2
+        cam_s = Camera(K=K, R=camera.R, t=camera.t, width=W * s, height=h * s, dist=camera.dist)
+        gs = rasterize(geom, cam_s)
+        v, u = v_all[sel] - r0, u_all[sel]
+        rows = (v[:, None] * s + jj[None]).reshape(-1)
+        cols = (u[:, None] * s + ii[None]).reshape(-1)
+        take = lambda a: np.asarray(a)[rows, cols]
+        pos.append(take(gs.position_internal))
+        nrm.append(take(gs.normal))
+        tri.append(take(gs.tri_id))
+        sv.append(take(gs.valid))
+        order.append(np.nonzero(sel)[0])
+    order = np.concatenate(order)
+    v, u = v_all[order], u_all[order]
+    sv = np.concatenate(sv)
+    sub = Surface.from_points(np.concatenate(pos), np.concatenate(nrm), np.concatenate(tri), sv)
     if geom.num_triangles >= 256:
         sub = sub.with_index(geom)
     _, _, sst, spt = bake_surface(sub, geom, lighting, dataclasses.replace(options, sky_samples=0))
