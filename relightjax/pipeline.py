@@ -15,7 +15,7 @@ import numpy as np
 
 from . import transport
 from .bake import Bake, BakeOptions, bake, surface_from_gbuffer, with_indirect, with_sky
-from .errors import SceneError
+from .errors import NumericalError, SceneError
 from .geometry import Geometry, prepare_geometry
 from .lights import Lighting
 from .raster import GBuffer, rasterize
@@ -169,10 +169,15 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
         direct = bake(gb, geom, lo, options, surf=surf, camera=scene.camera)  # once (the sky is replaced)
         if not on:
             probe = dataclasses.replace(transport.PROBE, part_reflectance=topts.part_reflectance, seed=topts.seed)
-            _, est = _bake_indirect(scene, gb, geom, direct, lo, options, probe, estimate_only=True)
-            on = transport.decide(est)
-            info["probe"] = {"indirect_share": est.indirect_share, "bounce_slope": est.bounce_slope,
-                             "seconds": time.perf_counter() - t0}
+            try:
+                _, est = _bake_indirect(scene, gb, geom, direct, lo, options, probe, estimate_only=True)
+            except NumericalError as e:  # auto falls back to the direct model and says why; 'on' raises
+                info["probe"] = {"error": str(e), "seconds": time.perf_counter() - t0}
+                est = None
+            on = est is not None and transport.decide(est)
+            if est is not None:
+                info["probe"] = {"indirect_share": est.indirect_share, "bounce_slope": est.bounce_slope,
+                                 "seconds": time.perf_counter() - t0}
         if on:
             baked, est = _bake_indirect(scene, gb, geom, direct, lo, options, topts)
             info.update(baked.indirect.info)
