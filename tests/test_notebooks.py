@@ -39,6 +39,8 @@ def test_walkthrough_is_listed():
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
 def test_notebook_executes(path, tmp_path, monkeypatch):
     monkeypatch.setenv("RELIGHTJAX_NB_SCALE", NB_SCALE)  # the kernel inherits the environment
+    # the checkout's test data, also when relightjax is installed non-editable (as CI does)
+    monkeypatch.setenv("RELIGHTJAX_REPO", os.path.abspath(os.path.join(os.path.dirname(__file__), "..")))
     nb = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
     client.execute()
