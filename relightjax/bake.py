@@ -232,10 +232,10 @@ def with_indirect(baked: Bake, indirect: "Indirect") -> Bake:
     terms of :class:`~relightjax.transport.Indirect`, the same sum a frame makes, so relighting
     with the original lighting still returns the photo). ``baked`` must have been made with the
     indirect light's sky (:func:`bake` ``sky=``)."""
-    from .transport import _combine_indirect, light_weights
+    from .transport import combine_indirect, light_weights
 
     H, W = baked.irradiance.shape[:2]
-    E = _combine_indirect(jnp.asarray(light_weights(baked.lighting)), indirect.terms)
+    E = combine_indirect(jnp.asarray(light_weights(baked.lighting)), indirect.terms)  # once per bake
     I = baked.irradiance + jnp.moveaxis(E.reshape(3, H, W), 0, -1)
     return Bake(irradiance=I, sky=baked.sky, sun_terms=baked.sun_terms, point_terms=baked.point_terms,
                 lighting=baked.lighting, sun_samples=baked.sun_samples, sky_samples=baked.sky_samples,

@@ -159,7 +159,7 @@ def _reachable_sides(geom: Geometry, gb, tracer, rng, n: int = 16384, rays: int 
         sign = np.where(sc == 0, 1.0, -1.0)
         p, nn, tt = _sample_sides(geom, st, nrm[st] * sign[:, None], area[st], n, rng)
         D = cosine_directions(nn, rays, int(rng.integers(1 << 30))).reshape(-1, 3)
-        O = np.repeat(_offset(p, nn), rays, 0)
+        O = np.repeat(offset_origins(p, nn), rays, 0)
         htri, _ = tracer(O, D)
         hit = htri >= 0
         h = htri[hit]
@@ -196,7 +196,7 @@ def _sample_sides(geom: Geometry, tri, nrm, area, n: int, rng, return_side: bool
     return (p, nrm[pick], t, pick) if return_side else (p, nrm[pick], t)
 
 
-class _Tracer:
+class RayCaster:
     """Closest-hit rays against the internal-frame mesh (Embree through trimesh)."""
 
     def __init__(self, geom: Geometry):
@@ -228,9 +228,13 @@ class _Tracer:
         return tri, loc
 
 
-def _offset(p, n):
+def offset_origins(p, n):
+    """Host (numpy, ``(N, 3)``) twin of :func:`relightjax.shadow.offset_points_soa`: ray origins
+    moved off their surface by the same scale-relative offset the shadow rays use."""
+    from .shadow import OFFSET_REL, OFFSET_ULPS
+
     mag = np.max(np.abs(p), axis=1, keepdims=True)
-    return p + (2e-5 + 64 * np.finfo(np.float32).eps * mag) * n
+    return p + (OFFSET_REL + OFFSET_ULPS * np.finfo(np.float32).eps * mag) * n
 
 
 @dataclasses.dataclass
@@ -306,7 +310,7 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     t0 = time.perf_counter()
     rng = np.random.default_rng(o.seed)
     H, W = gb.shape
-    tracer = _Tracer(geom)
+    tracer = RayCaster(geom)
     tri_s, sign_s, area_s = _all_sides(geom)
     if len(tri_s) == 0:
         raise SceneError("the mesh has no triangle of non-zero area, which indirect light needs", key="mesh")
@@ -345,7 +349,7 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     r = max(1, int(math.ceil(o.patch_rays / o.patch_samples)))
     r = int(round(math.sqrt(r))) ** 2 or 1
     Dd = cosine_directions(sn, r, o.seed + 1).reshape(-1, 3)
-    Od = np.repeat(_offset(sp, sn), r, 0)
+    Od = np.repeat(offset_origins(sp, sn), r, 0)
     htri, hloc = tracer(Od, Dd)
     to = _hits_to_patches(tree, tracer, htri, hloc, Dd, M)
     src = np.repeat(a, r)
@@ -365,7 +369,7 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     grid = np.zeros((H, W), bool)
     grid[::s, ::s] = True
     g_pix = np.nonzero((grid & valid).reshape(-1))[0]
-    up_idx, up_w, lookup = _interpolation(H, W, s, g_pix, valid, P, Nn, part_px, depth, geom, fx)
+    up_idx, up_w = _interpolation(H, W, s, g_pix, valid, P, Nn, part_px, depth, geom, fx)
     missing = valid.reshape(-1) & (up_w.sum(1) <= 0)
     if missing.any():  # thin or small surfaces the grid missed: gather points of their own
         extra_grid = np.zeros((H, W), bool)
@@ -376,7 +380,7 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
         if extra.size == 0:
             extra = np.nonzero(missing)[0][:1]
         g_pix = np.concatenate([g_pix, extra])
-        up_idx, up_w, lookup = _interpolation(H, W, s, g_pix, valid, P, Nn, part_px, depth, geom, fx)
+        up_idx, up_w = _interpolation(H, W, s, g_pix, valid, P, Nn, part_px, depth, geom, fx)
         still = valid.reshape(-1) & (up_w.sum(1) <= 0)
         if still.any():  # nearest gather point on the same part and side
             gt = cKDTree(_embed(P[g_pix], Nn[g_pix], part_px[g_pix]))
@@ -387,7 +391,7 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
             up_w[still, 0] = 1.0
     K = int(round(math.sqrt(o.gather_rays))) ** 2
     Dg = cosine_directions(Nn[g_pix], K, o.seed + 2).reshape(-1, 3)
-    Og = np.repeat(_offset(P[g_pix], Nn[g_pix]), K, 0)
+    Og = np.repeat(offset_origins(P[g_pix], Nn[g_pix]), K, 0)
     gtri, gloc = tracer(Og, Dg)
     links = _hits_to_patches(tree, tracer, gtri, gloc, Dg, M).reshape(-1, K)
     sm_idx, sm_w = _grid_filter(H, W, s, g_pix, P, Nn, part_px, depth, geom, fx, o.gather_filter)
@@ -481,7 +485,7 @@ def _interpolation(H, W, s, g_pix, valid, P, Nn, part, depth, geom, fx):
     w[~valid.reshape(-1)] = 0
     tot = w.sum(1, keepdims=True)
     w = np.where(tot > 0, w / np.where(tot > 0, tot, 1), 0.0)
-    return idx, w, lookup
+    return idx, w
 
 
 # ---------------------------------------------------------------------------------------------
@@ -788,7 +792,6 @@ def combine_indirect(weights: Float[Array, "L 3"], terms: Float[Array, "L 3 N"])
     return out
 
 
-_combine_indirect = jax.jit(combine_indirect)
 _indirect = eqx.filter_jit(lambda tr, d: tr.indirect(d))
 
 

@@ -259,14 +259,14 @@ def photo_gather(photo, usable, gb: GBuffer, geom: Geometry, camera, pix, rays: 
     ``pi L`` of that pixel, one that hits a surface the camera does not see the median ``pi L``
     of that part's usable pixels. Returns ``(sky (K,), bounce (K, 3))`` (photo units)."""
     from ..sampling import cosine_directions
-    from ..transport import _offset, _Tracer
+    from ..transport import RayCaster, offset_origins
 
     r, c = pix[:, 0], pix[:, 1]
     P = np.asarray(gb.position_internal, np.float64)[r, c]
     N = np.asarray(gb.normal, np.float64)[r, c]
     D = cosine_directions(N, rays, seed)  # (K, R, 3)
-    O = np.repeat(_offset(P, N)[:, None], D.shape[1], 1)
-    tracer = _Tracer(geom)
+    O = np.repeat(offset_origins(P, N)[:, None], D.shape[1], 1)
+    tracer = RayCaster(geom)
     tri, loc = tracer(O.reshape(-1, 3), D.reshape(-1, 3))
     hit = tri >= 0
     L = np.pi * np.asarray(photo, np.float64)
