@@ -18,12 +18,18 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import os
-import re
 
 import numpy as np
 import yaml
 
 from .camera import Camera
+# the strict YAML loader and the validation context (public in relightjax.config); the private
+# names are the ones this module and its callers use
+from .config import Context as _Ctx
+from .config import describe as _desc
+from .config import join_key as _join
+from .config import load_yaml as _load_yaml
+from .config import StrictLoader as _StrictLoader  # noqa: F401 - used by callers
 from .errors import SceneError
 from .io import atomic_path, image_orientation, read_image, read_mask
 from .lights import Lighting
@@ -76,183 +82,6 @@ class Scene:
     image_path: str | None = None
     reflectance: dict | None = None
     capture: dict | None = None
-
-
-# ----------------------------------------------------------------------------- YAML reading
-class _StrictLoader(yaml.SafeLoader):
-    """SafeLoader that rejects duplicate mapping keys (a silent-typo trap)."""
-
-    def construct_mapping(self, node, deep=False):
-        if isinstance(node, yaml.MappingNode) and not any(
-                k.tag == "tag:yaml.org,2002:merge" for k, _ in node.value):
-            seen = set()
-            for key_node, _ in node.value:
-                key = self.construct_object(key_node, deep=deep)
-                try:
-                    dup = key in seen
-                    seen.add(key)
-                except TypeError:  # unhashable key: the base class reports it
-                    continue
-                if dup:
-                    raise yaml.constructor.ConstructorError(
-                        None, None, f"duplicate key {key!r}", key_node.start_mark)
-        return super().construct_mapping(node, deep=deep)
-
-
-# YAML 1.2 floats: "1e-3", "2E5" (no dot) are numbers, not strings.
-_StrictLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"))
-
-
-def _load_yaml(path: str):
-    try:
-        with open(path, "rb") as fh:
-            data = yaml.load(fh, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
-    except FileNotFoundError:
-        raise SceneError("file not found", path=path) from None
-    except IsADirectoryError:
-        raise SceneError("expected a YAML file, got a folder", path=path) from None
-    except OSError as exc:
-        raise SceneError(f"cannot read the file ({exc.strerror or exc})", path=path) from None
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        what = exc.problem or exc.context or "invalid YAML"
-        if isinstance(exc, yaml.constructor.ConstructorError):  # well-formed, but not allowed
-            if "constructor for the tag" in what:
-                what += " (the file is read as plain data: tags that build objects are refused)"
-            raise SceneError(f"YAML error{where}: {what}", path=path) from None
-        raise SceneError(f"YAML syntax error{where}: {what}", path=path) from None
-    except (yaml.YAMLError, ValueError, TypeError, RecursionError) as exc:
-        raise SceneError(f"cannot parse the YAML ({type(exc).__name__}: {exc})", path=path) from None
-    if data is None:
-        raise SceneError("the file is empty (expected a YAML mapping)", path=path)
-    if not isinstance(data, dict):
-        raise SceneError(f"expected a YAML mapping (key: value lines) at the top level, got "
-                         f"{_desc(data)}", path=path)
-    return data
-
-
-# ----------------------------------------------------------------------------- validation helpers
-def _short(text: str, n: int = 60) -> str:
-    return text if len(text) <= n else text[: n - 3] + "..."
-
-
-def _desc(v) -> str:
-    """Say what a YAML value is, for 'expected X, got Y' messages."""
-    if v is None:
-        return "null"
-    if isinstance(v, bool):
-        return f"the boolean {str(v).lower()}"
-    if isinstance(v, str):
-        return f"the string {_short(repr(v))}"
-    if isinstance(v, (int, float)):
-        try:
-            return _short(repr(v))
-        except ValueError:  # int too large to print (Python's int->str limit)
-            return "a huge integer"
-    if isinstance(v, (list, tuple)):
-        return f"a list of {len(v)} item{'s' if len(v) != 1 else ''}"
-    if isinstance(v, dict):
-        return "a mapping"
-    return f"a value of type {type(v).__name__}"
-
-
-def _printable(text: str) -> str:
-    # messages are one line: escape newlines and other control characters from user strings
-    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
-
-
-def _join(prefix: str, key) -> str:
-    return f"{prefix}.{key}" if prefix else str(key)
-
-
-class _Ctx:
-    """The file being validated; ``fail`` raises the one-sentence SceneError."""
-
-    def __init__(self, path: str):
-        self.path = path
-
-    def fail(self, key: str, message: str):
-        raise SceneError(_printable(message), path=self.path, key=_printable(key) if key else None)
-
-    def mapping(self, value, key: str) -> dict:
-        if not isinstance(value, dict):
-            self.fail(key, f"expected a mapping (key: value pairs), got {_desc(value)}")
-        return value
-
-    def keys(self, d: dict, allowed, required, prefix: str) -> None:
-        for k in d:
-            if not isinstance(k, str) or k not in allowed:
-                close = difflib.get_close_matches(k, allowed, n=1) if isinstance(k, str) else []
-                hint = (f" (did you mean '{close[0]}'?)" if close
-                        else f" (allowed: {', '.join(allowed)})")
-                self.fail(_join(prefix, k), f"unknown key {_short(repr(k))}{hint}")
-        for k in required:
-            if k not in d:
-                self.fail(_join(prefix, k), "missing required key")
-            if d[k] is None:
-                self.fail(_join(prefix, k), "required key is null (expected a value)")
-
-    def number(self, v, key: str, what: str = "a finite number") -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(key, f"expected {what}, got {_desc(v)}")
-        try:
-            x = float(v)
-        except OverflowError:
-            x = float("inf")
-        if not np.isfinite(x):
-            self.fail(key, f"expected {what}, got {_desc(v)}")
-        return x
-
-    def integer(self, v, key: str) -> int:
-        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-            self.fail(key, f"expected a positive integer (pixels), got {_desc(v)}")
-        return int(v)
-
-    def vector(self, v, n: int, key: str, what: str, nonneg: bool = False) -> np.ndarray:
-        expected = f"a list of {n} finite {'non-negative ' if nonneg else ''}numbers {what}"
-        if isinstance(v, np.ndarray):
-            v = v.tolist()
-        if not isinstance(v, (list, tuple)) or len(v) != n:
-            self.fail(key, f"expected {expected}, got {_desc(v)}")
-        out = np.empty(n)
-        for i, x in enumerate(v):
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                self.fail(key, f"expected {expected}, but item {i} is {_desc(x)}")
-            out[i] = self.number(x, key, expected)
-            if nonneg and out[i] < 0:
-                self.fail(key, f"expected {expected}, but item {i} is {_desc(x)}")
-        return out
-
-    def matrix(self, v, rows: int, cols: int, key: str) -> np.ndarray:
-        expected = f"a {rows}x{cols} matrix ({rows} lists of {cols} finite numbers)"
-        if isinstance(v, np.ndarray):
-            v = v.tolist()
-        if not isinstance(v, (list, tuple)) or len(v) != rows:
-            self.fail(key, f"expected {expected}, got {_desc(v)}")
-        out = np.empty((rows, cols))
-        for r, row in enumerate(v):
-            if not isinstance(row, (list, tuple)) or len(row) != cols:
-                self.fail(key, f"expected {expected}, but row {r} is {_desc(row)}")
-            for c, x in enumerate(row):
-                if isinstance(x, bool) or not isinstance(x, (int, float)):
-                    self.fail(key, f"expected {expected}, but row {r}, column {c} is {_desc(x)}")
-                out[r, c] = self.number(x, key, f"{expected} (row {r}, column {c})")
-        return out
-
-    def string(self, v, key: str, what: str) -> str:
-        if not isinstance(v, str) or not v.strip():
-            self.fail(key, f"expected {what}, got {_desc(v)}")
-        return v
-
-    def choice(self, v, key: str, options) -> str:
-        if not isinstance(v, str) or v not in options:
-            opts = " or ".join(f"'{o}'" for o in options)
-            self.fail(key, f"expected {opts}, got {_desc(v)}")
-        return v
 
 
 # ----------------------------------------------------------------------------- lighting
