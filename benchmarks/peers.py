@@ -52,18 +52,6 @@ NUMPY_BUDGET_S = 20.0
 NUMPY_CHUNK = 1 << 16
 
 
-def _median_ms(fn, n: int, warmup: int = 1) -> dict:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(max(n, 1)):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    ts = np.asarray(ts) * 1e3
-    return {"median_ms": float(np.median(ts)), "min_ms": float(ts.min()), "n": int(ts.size)}
-
-
 # ------------------------------------------------------------------------------------- (i) ours
 _sun = jax.jit(sun_term)
 _occ = jax.jit(occluded_directional_soa)
@@ -119,11 +107,11 @@ def embree_peer(r, d, valid, occ_ours, frames):
     build_s = time.perf_counter() - t0
     n = max(1, min(frames, 5))
     hit = tm.ray.intersects_any(O, D)
-    t = _median_ms(lambda: tm.ray.intersects_any(O, D), n, warmup=0)
+    t = time_calls(lambda: tm.ray.intersects_any(O, D), n, warmup=0)
     sc = tm.ray._scene  # trimesh's _EmbreeWrap: origins are shifted and scaled for precision
     Os = ((O.astype(np.float64) - sc.origin) * sc.scale).astype(np.float32)
     hit_raw = sc.scene.run(Os, D, query="OCCLUDED") != -1
-    t_raw = _median_ms(lambda: sc.scene.run(Os, D, query="OCCLUDED"), n, warmup=0)
+    t_raw = time_calls(lambda: sc.scene.run(Os, D, query="OCCLUDED"), n, warmup=0)
     return {"intersector": f"{type(tm.ray).__module__}.{type(tm.ray).__name__}", "bvh_build_s": build_s,
             "rays": int(len(O)), "intersects_any": t, "occluded_direct": t_raw,
             "agreement_with_ours": float(np.mean(hit == occ_ours[valid])),
@@ -185,7 +173,7 @@ def numpy_peer(r, d, valid, occ_ours, frames):
                 "median_ms": el / k * T * 1e3, "n": 1, "agreement_with_ours": None}
     n = max(1, min(frames, 5)) if est_s < 2 else 1
     hit = numpy_any_hit(O, d, V0, V1, V2)
-    t = _median_ms(lambda: numpy_any_hit(O, d, V0, V1, V2), n, warmup=0)
+    t = time_calls(lambda: numpy_any_hit(O, d, V0, V1, V2), n, warmup=0)
     return {"rays": int(O.shape[1]), "triangles_timed": T, "estimated": False, **t,
             "agreement_with_ours": float(np.mean(hit == occ_ours[valid]))}
 
@@ -251,7 +239,7 @@ def mitsuba_peer(scene, lighting, r, occ_ours, frames):
     t0 = time.perf_counter()
     frame()
     first_s = time.perf_counter() - t0
-    t = _median_ms(frame, max(3, min(frames, 10)), warmup=1)
+    t = time_calls(frame, max(3, min(frames, 10)), warmup=1)
     # check, untimed: the sun alone (one emitter, so every emitter sample is the sun) against our
     # visibility, and the full irradiance (pi * radiance of the white copy) against ours
     H, W = r.shape
@@ -280,7 +268,7 @@ def copy_bandwidth(nbytes: int, reps: int = 10) -> dict:
     del x
     src = np.ones(n, np.float32)
     dst = np.empty_like(src)
-    tn = _median_ms(lambda: np.copyto(dst, src), reps)
+    tn = time_calls(lambda: np.copyto(dst, src), reps)
     del src, dst
     gb = 2 * n * 4 / 1e9
     return {"bytes": int(n * 4), "jax_GBps": gb / (tj["median_ms"] / 1e3), "numpy_GBps": gb / (tn["median_ms"] / 1e3)}

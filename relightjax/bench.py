@@ -36,6 +36,7 @@ from .bake import BakeOptions
 from .errors import SceneError
 from .lights import Lighting
 from .scene import Scene
+from .timing import time_calls  # noqa: F401 - re-exported: benchmarks/ import it from here
 
 SUN_MOVE_DEG = 20.0
 # keys every ``relightjax bench`` JSON has (a contract: keep the names)
@@ -46,22 +47,6 @@ CONTRACT_KEYS = ("bake_s", "frame_ms_sun_moved", "frame_ms_intensity_only", "fra
 # ----------------------------------------------------------------------------------------------
 # Timing and machine description
 # ----------------------------------------------------------------------------------------------
-
-def time_calls(fn, n: int) -> dict:
-    """Time ``fn()`` (ending each call with ``jax.block_until_ready``): one compile call, then
-    ``n`` timed calls. Returns ``compile_s``, ``median_ms``, ``min_ms``, ``max_ms``, ``n``."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    compile_s = time.perf_counter() - t0
-    ts = []
-    for _ in range(max(int(n), 1)):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    ts = np.asarray(ts) * 1e3
-    return {"compile_s": compile_s, "median_ms": float(np.median(ts)), "min_ms": float(ts.min()),
-            "max_ms": float(ts.max()), "n": int(ts.size)}
-
 
 def _cpu_model() -> str:
     try:

@@ -18,22 +18,12 @@ from .io import read_image, write_image
 from .metrics import psnr_srgb
 from .pipeline import prepare
 from .scene import load_lighting, load_scene
+from .timing import time_calls
 
 
 def demo_scene_path() -> str:
     """Path of the bundled demo scene's ``scene.yaml``."""
     return str(resources.files("relightjax") / "data" / "demo" / "scene.yaml")
-
-
-def time_frames(fn, n: int) -> float:
-    """Median wall time in ms of ``fn()`` over ``n`` calls after one compile call."""
-    jax.block_until_ready(fn())
-    ts = []
-    for _ in range(max(n, 1)):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1e3)
 
 
 def run_demo(outdir: str, options: BakeOptions = BakeOptions(), frames: int = 20, scene_path: str | None = None,
@@ -69,7 +59,7 @@ def run_demo(outdir: str, options: BakeOptions = BakeOptions(), frames: int = 20
         lighting = load_lighting(tpath)
         relit, aux = prep.relighter(lighting, return_aux=True)
         relit = np.asarray(relit)
-        ms = time_frames(lambda: prep.relighter(lighting), frames)
+        ms = time_calls(lambda: prep.relighter(lighting), frames)["median_ms"]
         write_image(os.path.join(outdir, f"relit_{name}.exr"), relit)
         write_image(os.path.join(outdir, f"relit_{name}.png"), relit)
         ratio_figure(os.path.join(outdir, f"fig3_{name}.png"), scene.photo, prep.bake.irradiance,
