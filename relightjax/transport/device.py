@@ -1,0 +1,135 @@
+"""The per-frame transport (device side): direct light at the patch sub-samples, the operator,
+the final gather and the interpolation to pixels."""
+
+from __future__ import annotations
+
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ..geometry import Geometry
+from ..irradiance import Surface
+from .layout import Layout
+from .solve import operator
+
+
+# ---------------------------------------------------------------------------------------------
+# per-frame operator (device side)
+# ---------------------------------------------------------------------------------------------
+
+class Transport(eqx.Module):
+    """What a frame needs for indirect light. ``M`` patches, ``S`` patch sub-samples, ``Ng``
+    gather points of ``K`` rays, ``N`` pixels.
+
+    ``samples``: the sub-samples as a shadow-ray :class:`~relightjax.irradiance.Surface`;
+    ``sample_patch (S,)``; ``sample_weight (S,)``; ``sky (M,)`` patch sky visibility;
+    ``op (3, M, M)`` the multi-bounce operator ``(I - rho F)^-1 rho`` per channel;
+    ``links (Ng, K)`` (``M``: escaped); ``smooth_idx/smooth_w (Ng, 9)`` the grid filter;
+    ``up_idx (4, N)``, ``up_w (4, N)`` pixel interpolation;
+    ``reflectance (3, M)`` the patches' estimated reflectance."""
+
+    samples: Surface
+    sample_patch: Int[Array, " S"]
+    sample_weight: Float[Array, " S"]
+    sky: Float[Array, " M"]
+    op: Float[Array, "3 M M"]
+    links: Int[Array, "Ng K"]
+    smooth_idx: Int[Array, "Ng 9"]
+    smooth_w: Float[Array, "Ng 9"]
+    up_idx: Int[Array, "4 N"]
+    up_w: Float[Array, "4 N"]
+    reflectance: Float[Array, "3 M"]
+
+    @property
+    def num_patches(self) -> int:
+        return int(self.sky.shape[0])
+
+    def patch_mean(self, per_sample: Float[Array, " S"]) -> Float[Array, " M"]:
+        """Mean of a sub-sample quantity over each patch."""
+        return jax.ops.segment_sum(per_sample * self.sample_weight, self.sample_patch, num_segments=self.num_patches,
+                                   indices_are_sorted=False)
+
+    def exitance(self, direct: Float[Array, "3 M"]) -> Float[Array, "3 M"]:
+        """Multi-bounce exitance ``B = (I - rho F)^-1 rho D`` of the patches."""
+        # a batched matrix-vector product: XLA:CPU ran it 3.6x faster than the same einsum
+        return jax.vmap(jnp.matmul)(self.op, direct)
+
+    def gather(self, B: Float[Array, "3 M"]) -> Float[Array, "3 N"]:
+        """Indirect irradiance at the pixels from patch exitance ``B``: the mean exitance that
+        each gather point's rays hit, interpolated to the pixels."""
+        # rows of 3 channels: gathering whole rows ran 2x faster than per-channel gathers
+        Bz = jnp.concatenate([B.T, jnp.zeros((1, 3), B.dtype)], 0)  # (M + 1, 3), row M: escaped
+        Eg = jnp.mean(Bz[self.links], axis=1)  # (Ng, 3)
+        Eg = jnp.einsum("nj,njc->nc", self.smooth_w, Eg[self.smooth_idx])  # the grid filter
+        out = self.up_w[0][:, None] * Eg[self.up_idx[0]]
+        for j in range(1, 4):
+            out = out + self.up_w[j][:, None] * Eg[self.up_idx[j]]
+        return out.T
+
+    def indirect(self, direct: Float[Array, "3 M"]) -> Float[Array, "3 N"]:
+        """Indirect irradiance at the pixels for direct irradiance ``(3, M)`` at the patches."""
+        return self.gather(self.exitance(direct))
+
+
+def sample_unit_terms(samples: Surface, sample_patch, sample_weight, sky, geom: Geometry, lighting, sun_samples: int,
+                      seed: int, shadows: bool = True) -> np.ndarray:
+    """Unit direct terms of every light of ``lighting`` at the patches, in the Relighter's order
+    (ambient = the patch's sky visibility, then suns with their discs as the bake samples them,
+    then point lights): ``(1 + S0 + P0, M)`` numpy."""
+    from ..bake import bake_surface
+    from ..bake import BakeOptions
+
+    o = BakeOptions(sun_samples=sun_samples, sky_samples=0, seed=seed, shadows=shadows)
+    _, _, st, pt = bake_surface(samples, geom, lighting, o)
+    M = int(np.asarray(sky).shape[0])
+    wt = jnp.asarray(sample_weight, jnp.float32)
+    seg = lambda x: np.asarray(jax.ops.segment_sum(x * wt, sample_patch, num_segments=M))
+    rows = [np.asarray(sky)] + [seg(st[i]) for i in range(st.shape[0])] + [seg(pt[j]) for j in range(pt.shape[0])]
+    return np.stack(rows).astype(np.float64)
+
+
+def device_transport(lay: Layout, rho: np.ndarray) -> Transport:
+    """The per-frame :class:`Transport` for a layout and patch reflectances ``(M, 3)``."""
+    samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
+    return Transport(samples=samples, sample_patch=jnp.asarray(lay.sample_patch, jnp.int32),
+                     sample_weight=jnp.asarray(lay.sample_weight), sky=jnp.asarray(lay.sky, jnp.float32),
+                     op=jnp.asarray(operator(rho, lay.F)), links=jnp.asarray(lay.links, jnp.int32),
+                     smooth_idx=jnp.asarray(lay.smooth_idx), smooth_w=jnp.asarray(lay.smooth_w),
+                     up_idx=jnp.asarray(lay.up_idx.T), up_w=jnp.asarray(lay.up_w.T),
+                     reflectance=jnp.asarray(rho.T, jnp.float32))
+
+
+# ---------------------------------------------------------------------------------------------
+# the whole precompute
+# ---------------------------------------------------------------------------------------------
+
+class Indirect(eqx.Module):
+    """The indirect part of a bake: the frame's :class:`Transport` and the unit indirect
+    irradiance of every original light at the pixels, ``terms (1 + S0 + P0, 3, N)`` (ambient,
+    suns, points: the light's RGB multiplies them), so lights that did not move cost a
+    multiply-add. ``info``: the precompute's figures (patches, rays, timings, clamped
+    reflectances, indirect share, auto evidence)."""
+
+    transport: Transport
+    terms: Float[Array, "L 3 N"]
+    info: dict = eqx.field(static=True)
+
+
+def light_weights(lighting) -> np.ndarray:
+    """``(1 + S + P, 3)`` RGB of each light in the order of :attr:`Indirect.terms`."""
+    rows = [np.asarray(lighting.ambient)] + [np.asarray(lighting.sun_irradiance[i]) for i in range(lighting.num_suns)]
+    rows += [np.asarray(lighting.point_intensity[j]) for j in range(lighting.num_points)]
+    return np.stack(rows).astype(np.float32)
+
+
+def combine_indirect(weights: Float[Array, "L 3"], terms: Float[Array, "L 3 N"]) -> Float[Array, "3 N"]:
+    out = weights[0][:, None] * terms[0]
+    for l in range(1, terms.shape[0]):  # few lights: unrolled, fused into one pass
+        out = out + weights[l][:, None] * terms[l]
+    return out
+
+
+_indirect = eqx.filter_jit(lambda tr, d: tr.indirect(d))

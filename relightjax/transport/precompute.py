@@ -1,0 +1,73 @@
+"""The whole precompute: layout, direct light at the patches, the reflectance estimate, the
+operator and the per-light unit indirect terms."""
+
+from __future__ import annotations
+
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import NumericalError
+from ..geometry import Geometry
+from ..irradiance import Surface
+from .device import Indirect, Transport, _indirect, device_transport, light_weights, sample_unit_terms
+from .layout import Layout, build_layout
+from .options import TransportOptions
+from .solve import estimate
+
+def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_terms_px,
+          bake_options, options: TransportOptions = TransportOptions(), clip_level=None, photo_invalid=None,
+          layout: Layout | None = None, estimate_only: bool = False):
+    """Precompute indirect light for the photo's pixels. ``photo (H, W, 3)`` linear;
+    ``sun_terms_px (S0, N)``, ``point_terms_px (P0, N)`` the bake's unit direct terms.
+    Returns ``(Indirect, pixel_sky (N,), Estimate)``; the bake's sky is replaced by
+    ``pixel_sky`` (the escaped share of the gather rays). ``estimate_only``: stop after the
+    reflectance estimate (the ``auto`` probe), returning ``(None, pixel_sky, Estimate)``."""
+    t_all = time.perf_counter()
+    lay = build_layout(gb, geom, fx, options) if layout is None else layout
+    H, W = gb.shape
+    N = H * W
+    L = np.asarray(photo, np.float64).reshape(N, 3)
+    valid = np.asarray(gb.valid).reshape(-1)
+    ok = valid & np.all(np.isfinite(L), 1)
+    if photo_invalid is not None:
+        ok &= ~np.asarray(photo_invalid, bool).reshape(-1)
+    if clip_level is not None:
+        ok &= ~np.any(L >= clip_level, 1)
+    L = np.where(np.isfinite(L), L, 0.0)
+    t0 = time.perf_counter()
+    samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
+    if geom.num_triangles >= 256:
+        samples = samples.with_index(geom)
+    units_patch = sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), lay.sample_weight, lay.sky,
+                                    geom, lighting,
+                                    bake_options.sun_samples, bake_options.seed, bake_options.shadows)
+    w = light_weights(lighting).astype(np.float64)
+    units_px = np.concatenate([lay.pixel_sky[None].astype(np.float64), np.asarray(sun_terms_px, np.float64),
+                               np.asarray(point_terms_px, np.float64)])
+    Dp = np.einsum("lc,ln->nc", w, units_px)
+    Dm = np.einsum("lc,lm->mc", w, units_patch)
+    t_direct = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    est = estimate(lay, L, ok, Dp, Dm, np.asarray(gb.part).reshape(-1), options)
+    t_est = time.perf_counter() - t0
+    if estimate_only:
+        return None, lay.pixel_sky, est
+    t0 = time.perf_counter()
+    tr = device_transport(lay, est.reflectance)
+    tr = Transport(samples=samples, sample_patch=tr.sample_patch, sample_weight=tr.sample_weight, sky=tr.sky, op=tr.op,
+                   links=tr.links, smooth_idx=tr.smooth_idx, smooth_w=tr.smooth_w, up_idx=tr.up_idx, up_w=tr.up_w,
+                   reflectance=tr.reflectance)
+    t_op = time.perf_counter() - t0
+    terms = jnp.stack([_indirect(tr, jnp.asarray(np.broadcast_to(u, (3, len(u))), jnp.float32)) for u in units_patch])
+    if not bool(jnp.all(jnp.isfinite(terms))):
+        raise NumericalError("indirect light came out non-finite")
+    info = {"patches": lay.num_patches, "samples": int(len(lay.sample_patch)), "gather_points": int(len(lay.links)),
+            "gather_rays": int(lay.links.shape[1]), "gather_stride": lay.stride, "rays": int(lay.timings["rays"]),
+            "clamped_reflectances": est.clamped, "hidden_patches": est.hidden, "visible_patches": est.visible,
+            "fixed_point_residual": est.residual, "indirect_share": est.indirect_share,
+            "bounce_slope": est.bounce_slope,
+            "timings": dict(lay.timings, direct_s=t_direct, estimate_s=t_est, operator_s=t_op,
+                            total_s=time.perf_counter() - t_all)}
+    return Indirect(transport=tr, terms=terms, info=info), lay.pixel_sky, est

@@ -1,0 +1,210 @@
+"""Reflectance from the photo (inverse radiosity, host side, float64), the dense multi-bounce
+operator and the ``auto`` rule."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..errors import NumericalError
+from .layout import Layout
+from .options import AUTO_MIN_SHARE, AUTO_MIN_SLOPE, TransportOptions
+
+
+# ---------------------------------------------------------------------------------------------
+# reflectance from the photo (host side, float64)
+# ---------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Estimate:
+    """Result of :func:`estimate`: ``reflectance (M, 3)``, ``exitance (M, 3)`` under the
+    original lighting, the counts of clamped and hidden patches, the fixed point's residual and
+    the auto-mode evidence (``indirect_share``, ``bounce_slope``: :func:`bounce_slope`)."""
+
+    reflectance: np.ndarray
+    exitance: np.ndarray
+    clamped: int
+    hidden: int
+    visible: int
+    residual: float
+    indirect_share: float
+    bounce_slope: float
+    iterations: int
+
+
+def _gather_np(lay: Layout, B: np.ndarray) -> np.ndarray:
+    Bz = np.concatenate([B, np.zeros((1, B.shape[1]))], 0)
+    Eg = Bz[lay.links].mean(1)
+    Eg = np.einsum("nj,njc->nc", lay.smooth_w, Eg[lay.smooth_idx])
+    return np.einsum("nk,nkc->nc", lay.up_w, Eg[lay.up_idx])
+
+
+def _solve_exitance(rho, F, D, B0=None, tol=1e-7, max_iter=2000):
+    """Fixed point ``B = rho (D + F B)`` by Jacobi iteration (a contraction: rows of F sum to at
+    most 1 and rho < 1). Raises :class:`NumericalError` if it does not converge."""
+    B = rho * D if B0 is None else B0
+    scale = max(float(np.max(np.abs(rho * D))), 1e-30)
+    for it in range(max_iter):
+        Bn = rho * (D + F @ B)
+        err = float(np.max(np.abs(Bn - B))) / scale
+        B = Bn
+        if not np.isfinite(err):
+            break
+        if err < tol:
+            return B, err
+    raise NumericalError(f"the indirect-light transfer did not converge (relative change {err:.3g} after "
+                         f"{max_iter} sweeps): reflectances too close to 1?")
+
+
+def bounce_slope(L, D, E, ok, part) -> float:
+    """Evidence for indirect light in the photo itself: the within-part regression slope of
+    ``y = log(pi L / D)`` (the reflectance the direct model implies) on
+    ``x = log((D + E) / D)`` (how much the transport adds). If the photo's light did bounce,
+    ``pi L = rho (D + E)`` and ``y = log rho + x``: slope 1; in a world where nothing bounces,
+    ``pi L = rho D``: slope 0. Per-part means are removed (albedo differs between parts); the
+    texture within a part is noise uncorrelated with ``x``; the 5% most extreme residuals on
+    either side are trimmed. ``L, D, E (N, 3)``; returns NaN when ``x`` does not vary."""
+    lum = lambda a: a @ np.array([0.2126, 0.7152, 0.0722])
+    l, d, e = lum(L), lum(D), lum(E)
+    ok = ok & (l > 0) & (d > 1e-3 * max(float(np.median(d[ok])) if ok.any() else 0.0, 1e-30)) & (e >= 0)
+    if ok.sum() < 64:
+        return float("nan")
+    y = np.log(l[ok] / d[ok])
+    x = np.log1p(e[ok] / d[ok])
+    p = part[ok]
+    uniq, inv = np.unique(p, return_inverse=True)
+    cnt = np.bincount(inv)
+    x = x - (np.bincount(inv, x) / cnt)[inv]
+    y = y - (np.bincount(inv, y) / cnt)[inv]
+    lo, hi = np.quantile(y, [0.05, 0.95])
+    keep = (y >= lo) & (y <= hi)
+    sxx = float(np.sum(x[keep] ** 2))
+    if sxx <= 1e-9 * max(int(keep.sum()), 1):
+        return float("nan")
+    return float(np.sum(x[keep] * y[keep]) / sxx)
+
+
+def _solve_hidden(rho, F, D, B, hid, tol=1e-7, max_iter=2000):
+    """Exitance of the hidden patches ``B_h = rho_h (D_h + F_h. B)`` with the visible ones held
+    at their observed values (Jacobi; a contraction since rho < 1)."""
+    B = B.copy()
+    if not hid.any():
+        return B
+    Fh = F[hid]
+    scale = max(float(np.max(np.abs(B))), 1e-30)
+    for _ in range(max_iter):
+        new = rho[hid] * (D[hid] + Fh @ B)
+        err = float(np.max(np.abs(new - B[hid]))) / scale
+        B[hid] = new
+        if err < tol:
+            return B
+    raise NumericalError(f"the indirect light of the surfaces the camera does not see did not converge "
+                         f"(relative change {err:.3g} after {max_iter} sweeps)")
+
+
+def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, options: TransportOptions) -> Estimate:
+    """Patch reflectances consistent with the photo (inverse radiosity, Yu et al. 1999).
+
+    ``photo (N, 3)`` linear, ``reliable (N,)``, ``direct_px (N, 3)`` and ``direct_patch (M, 3)``
+    the direct irradiance (sky included) under the original lighting, ``part_px (N,)``.
+
+    A patch with reliable pixels is *visible*: its exitance is observed, ``B = pi mean(L)``.
+    The exitance of the hidden patches follows from theirs, ``B_h = rho_h (D_h + F_h. B)``.
+    With every exitance known, a visible patch's reflectance is ``sum pi L / sum (D + E)`` over
+    its pixels (``E`` gathered from ``B`` at the pixels: dark pixels weigh little); a hidden
+    patch takes the median of the visible patches of its part, else the value given for the
+    part, else the area-weighted median of every visible patch, else ``prior_reflectance``.
+    Hidden reflectances depend on visible ones and back: a few damped rounds. (Iterating on the
+    visible exitance as well, ``B_v = rho_v (D + F B)``, is unstable when rho > 1/2 in a closed
+    room: its gain at the fixed point is ``-pi L / D``.) The returned exitance is the forward
+    solution ``B = rho (D + F B)`` with the final reflectances.
+    """
+    o = options
+    L = np.asarray(photo, np.float64)
+    Dp = np.asarray(direct_px, np.float64)
+    Dm = np.asarray(direct_patch, np.float64)
+    M = lay.num_patches
+    F = lay.F.astype(np.float64)
+    pp = lay.pixel_patch
+    sel = reliable & (pp >= 0)
+    given = {int(k): np.asarray(v, np.float64) for k, v in dict(o.part_reflectance).items()}
+    cnt = np.bincount(pp[sel], minlength=M)
+    num = np.stack([np.bincount(pp[sel], np.pi * L[sel, c], minlength=M) for c in range(3)], 1)
+    vis = cnt >= 2
+    hid = ~vis
+    B = np.zeros((M, 3))
+    B[vis] = num[vis] / cnt[vis, None]
+    rho = np.full((M, 3), float(o.prior_reflectance))
+    for k, v in given.items():
+        rho[lay.part == k] = v
+    clamped = 0
+    for it in range(o.iterations):
+        B = _solve_hidden(rho, F, Dm, B, hid)
+        E = _gather_np(lay, B)
+        den = np.stack([np.bincount(pp[sel], (Dp + E)[sel, c], minlength=M) for c in range(3)], 1)
+        ok = vis & np.all(den > 0, 1)
+        new = rho.copy()
+        new[ok] = num[ok] / den[ok]
+        over = np.any(new[ok] > o.max_reflectance, 1)
+        clamped = int(over.sum())
+        new = np.clip(new, 0.0, o.max_reflectance)
+        if ok.any():
+            w = lay.area[ok]
+            glob = np.array([_weighted_median(new[ok, c], w) for c in range(3)])
+        else:
+            glob = np.full(3, float(o.prior_reflectance))
+        for q in np.unique(lay.part):
+            inpart = lay.part == q
+            target = inpart & ~ok
+            if not target.any():
+                continue
+            if int(q) in given:
+                new[target] = given[int(q)]
+            elif (inpart & ok).any():
+                new[target] = np.median(new[inpart & ok], 0)
+            else:
+                new[target] = glob
+        # damping of the hidden patches' update (their value feeds back through E)
+        rho = np.where(hid[:, None] & (it > 0), 0.5 * (rho + new), new)
+        vis_final = ok
+    B = _solve_hidden(rho, F, Dm, B, hid)
+    E = _gather_np(lay, B)
+    Bf, _ = _solve_exitance(rho, F, Dm, B0=B)
+    res = float(np.max(np.abs(Bf - rho * (Dm + F @ Bf)))) / max(float(np.max(np.abs(Bf))), 1e-30)
+    luma = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])
+    v = pp >= 0
+    share = float(np.sum(luma(E[v])) / max(np.sum(luma(Dp[v] + E[v])), 1e-30))
+    return Estimate(reflectance=rho, exitance=Bf, clamped=clamped, hidden=int(M - vis_final.sum()),
+                    visible=int(vis_final.sum()), residual=res, indirect_share=share,
+                    bounce_slope=bounce_slope(L, Dp, E, reliable, part_px), iterations=o.iterations)
+
+
+def _weighted_median(x, w) -> float:
+    o = np.argsort(x)
+    c = np.cumsum(w[o])
+    return float(x[o][min(np.searchsorted(c, 0.5 * c[-1]), len(x) - 1)])
+
+
+def operator(rho: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``(3, M, M)`` float32 ``(I - diag(rho_c) F)^-1 diag(rho_c)``."""
+    M = F.shape[0]
+    out = np.empty((3, M, M), np.float32)
+    I = np.eye(M, dtype=np.float64)
+    for c in range(3):
+        A = I - rho[:, c, None] * F.astype(np.float64)
+        inv = np.linalg.inv(A)
+        if not np.all(np.isfinite(inv)):
+            raise NumericalError("the indirect-light operator is not finite (singular transfer)")
+        out[c] = (inv * rho[None, :, c]).astype(np.float32)
+    return out
+
+
+def decide(est: Estimate) -> bool:
+    """The ``auto`` rule: on when the transport predicts indirect light that is a share of the
+    photo's light that matters (>= :data:`AUTO_MIN_SHARE`) and the photo shows it: pixels of a
+    part that get more bounce light relative to their direct light are brighter in the photo by
+    that much (:func:`bounce_slope` >= :data:`AUTO_MIN_SLOPE`; in a world where nothing bounces
+    the slope is 0 and the mode stays off)."""
+    k = est.bounce_slope
+    return bool(est.indirect_share >= AUTO_MIN_SHARE and np.isfinite(k) and k >= AUTO_MIN_SLOPE)
