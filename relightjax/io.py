@@ -36,6 +36,7 @@ __all__ = [
     "read_mask",
     "image_orientation",
     "write_image",
+    "stored_linear",
     "linear_to_srgb",
     "srgb_to_linear",
     "atomic_path",
@@ -143,14 +144,34 @@ def _read_buf(path: str):
             raise SceneError(f"cannot read the image ({_oiio_error(buf)})", path=path)
         if buf.file_format_name == "jpeg":
             _check_jpeg_complete(path)
-        stored_linear = (buf.file_format_name in _LINEAR_FORMATS
-                         or buf.nativespec().format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE))
+        stored_linear = _is_linear_spec(buf.file_format_name, buf.nativespec())
         if buf.orientation != 1:
             out = oiio.ImageBufAlgo.reorient(buf)
             if out.has_error:
                 raise SceneError(f"cannot apply the EXIF orientation ({_oiio_error(out)})", path=path)
             buf = out
     return buf, stored_linear
+
+
+def _is_linear_spec(format_name: str, spec) -> bool:
+    return format_name in _LINEAR_FORMATS or spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
+
+
+def stored_linear(path) -> bool | None:
+    """Whether an image file holds linear HDR data (EXR, HDR, PFM, or float/half samples, e.g. a
+    float TIFF) rather than integer sRGB-style data with a white point; reads the header only.
+    None when the file cannot be opened. This is the guess :func:`read_image` makes, and HDR files
+    have no clipping level (``relightjax.pipeline.clip_level_of``)."""
+    path = os.fspath(path)
+    with _quiet_c_stderr():
+        inp = oiio.ImageInput.open(path)
+        if inp is None:
+            oiio.geterror()  # do not leak the message into a later call
+            return None
+        try:
+            return _is_linear_spec(inp.format_name(), inp.spec())
+        finally:
+            inp.close()
 
 
 def image_orientation(path) -> int:

@@ -25,7 +25,7 @@ from .transport import TransportOptions
 
 # 8/16-bit photos clip at their white point; 254.5/255 in sRGB is 0.9911 in linear
 LDR_CLIP_LEVEL = 0.991
-_HDR_EXTS = (".exr", ".hdr")
+_HDR_EXTS = (".exr", ".hdr", ".pfm")  # when the file itself cannot be read
 
 
 @dataclasses.dataclass
@@ -46,9 +46,14 @@ def geometry_of(scene: Scene) -> Geometry:
 
 
 def clip_level_of(scene: Scene) -> float | None:
-    """The photo's clipping level: None for HDR files, :data:`LDR_CLIP_LEVEL` for 8/16-bit ones."""
-    ext = os.path.splitext(scene.image_path or "")[1].lower()
-    return None if ext in _HDR_EXTS else LDR_CLIP_LEVEL
+    """The photo's clipping level: None for HDR files (EXR, HDR, PFM, float/half TIFF: what the
+    file stores, :func:`relightjax.io.stored_linear`), :data:`LDR_CLIP_LEVEL` for 8/16-bit ones."""
+    from .io import stored_linear
+
+    linear = stored_linear(scene.image_path) if scene.image_path and os.path.isfile(scene.image_path) else None
+    if linear is None:
+        linear = os.path.splitext(scene.image_path or "")[1].lower() in _HDR_EXTS
+    return None if linear else LDR_CLIP_LEVEL
 
 
 def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = None, geom: Geometry | None = None,

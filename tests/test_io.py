@@ -364,3 +364,39 @@ def test_oriented_8bit_image_is_still_decoded_from_srgb(tmp_path, orientation):
     np.testing.assert_allclose(plain, colour.cctf_decoding(raw / 255.0, function="sRGB"), atol=1e-6)
     k = {3: 2, 6: -1, 8: 1}[orientation]  # quarter turns (counter-clockwise) that display it
     np.testing.assert_array_equal(turned, np.rot90(plain, k))
+
+
+# ----------------------------------------------------------------------------- issue 16 additions
+@pytest.mark.parametrize("name,fmt,linear", [("a.exr", oiio.FLOAT, True), ("a.hdr", oiio.FLOAT, True),
+                                             ("a.pfm", oiio.FLOAT, True), ("f.tif", oiio.FLOAT, True),
+                                             ("h.tif", oiio.HALF, True), ("a.png", oiio.UINT8, False),
+                                             ("a16.png", oiio.UINT16, False), ("a16.tif", oiio.UINT16, False)])
+def test_hdr_is_what_the_file_stores_and_hdr_has_no_clip_level(tmp_path, name, fmt, linear):
+    # a float TIFF and a PFM are linear HDR like an EXR: read as stored, with no clip level (a
+    # sky at 4.0 in a float TIFF is not "clipped at the 8-bit white point")
+    import types
+
+    from relightjax.io import stored_linear
+    from relightjax.pipeline import LDR_CLIP_LEVEL, clip_level_of
+
+    v = np.array([0.02, 0.5, 4.0], np.float32) if linear else np.array([0.1, 0.5, 0.9], np.float32)
+    data = np.broadcast_to(v, (4, 6, 3)).copy()
+    if fmt == oiio.UINT8:
+        data = np.round(data * 255).astype(np.uint8)
+    elif fmt == oiio.UINT16:
+        data = np.round(data * 65535).astype(np.uint16)
+    _write_raw(tmp_path / name, data, fmt)
+    assert stored_linear(tmp_path / name) is linear
+    level = clip_level_of(types.SimpleNamespace(image_path=str(tmp_path / name)))
+    assert level == (None if linear else LDR_CLIP_LEVEL)
+    img = read_image(tmp_path / name)
+    if linear and name != "a.hdr":
+        np.testing.assert_allclose(img[0, 0], v, rtol=1e-3 if fmt == oiio.HALF else 0)
+    elif linear:  # RGBE: 8 mantissa bits under the pixel's largest channel's exponent
+        np.testing.assert_allclose(img[0, 0], v, atol=v.max() / 2**7)
+
+
+def test_stored_linear_of_a_missing_file_is_none(tmp_path):
+    from relightjax.io import stored_linear
+
+    assert stored_linear(tmp_path / "none.exr") is None
