@@ -1,4 +1,4 @@
-"""``relightjax bench``: bake time and per-frame relight times of a scene (issue 5, measurement).
+"""``relightjax bench``: bake time and per-frame relight times of a scene (measurement).
 
 ``run_bench(scene_path)`` loads a scene bundle, times :func:`relightjax.pipeline.prepare`
 (geometry, G-buffer, bake of ``I_o``, Relighter build) and then three kinds of frame, each the
@@ -382,7 +382,8 @@ def run_bench_cli(args) -> int:
 
 def add_parser(subparsers) -> None:
     """Register ``relightjax bench`` on an ``argparse`` subparsers object."""
-    p = subparsers.add_parser("bench", help="time the bake and per-frame relighting of a scene (JSON report)")
+    p = subparsers.add_parser("bench", help="time the bake and per-frame relighting of a scene (a "
+                              "summary; --json also writes a JSON report)")
     p.add_argument("scene", help="scene.yaml")
     p.add_argument("--lighting", default=None, help="LIGHTING.yaml: the base lighting (default: the scene's own)")
     p.add_argument("--frames", type=int, default=20, help="timed frames per case, median reported (default 20)")

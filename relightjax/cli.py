@@ -8,26 +8,82 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import os
 import secrets
 import sys
 
 from .errors import NumericalError, SceneError
 
+# Nothing heavy is imported at module level (nor by relightjax/__init__, which re-exports
+# lazily): `relightjax --help` and an input error answer before JAX, colour-science, trimesh or
+# OpenImageIO load (they take 3-15 s), and each command imports what it needs once its flags and
+# output paths have been checked.
+
 _IMAGE_EXTS = (".exr", ".png", ".jpg", ".jpeg", ".tif", ".tiff", ".hdr")
+# the ratio map I_r / I_o is unbounded (well above 1 where the new light is brighter): only
+# float formats hold it; write_image clips PNG/JPEG/8-16-bit TIFF to [0, 1]
+_FLOAT_IMAGE_EXTS = (".exr", ".hdr")
+
+# Commands registered by other modules: (module, its register function, the one-line help the
+# top-level listing shows). A command's own arguments are built only when it is the command run
+# (or for `build_parser()` with no argument), so listing them imports none of those modules;
+# tests/test_cli.py checks that each line here matches the module's own help.
+_EXTERNAL = (
+    ("run", ".experiment", "add_parser",
+     "run an experiment config (configs/*.yaml; its 'kind': relight, accuracy, interreflection, "
+     "runtime_vs_error, crude_vs_fitted)"),
+    ("bench", ".bench", "add_parser",
+     "time the bake and per-frame relighting of a scene (a summary; --json also writes a JSON report)"),
+    ("calibrate", ".capture.cli", "add_parsers",
+     ("calibrate the camera of a photo against a mesh (ArUco/ChArUco markers or clicked points) and write a "
+      "scene.yaml")),
+    ("hdr", ".capture.cli", "add_parsers", "merge an exposure series into a linear HDR photo (Debevec)"),
+    ("view", ".view.server", "add_parser",
+     "interactive relighting in the browser (a local page with a websocket)"),
+)
 
 
-def _check_output_image(path: str, flag: str = "-o") -> str:
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in _IMAGE_EXTS:
-        raise SceneError(f"expected an image file name ending in one of {', '.join(_IMAGE_EXTS)}, got {path!r}",
-                         key=flag)
-    folder = os.path.dirname(os.path.abspath(path))
+def check_output_folder(path: str, flag: str = "-o", creates: bool = False) -> str:
+    """The one output-folder rule of every command: the folder that will hold the output must
+    exist. For a file output (``relight -o OUT.png``, ``fit -o L.yaml``) that is the file's
+    folder; for a folder output (``demo -o DIR``, ``run -o DIR``, ``creates=True``) it is DIR's
+    parent, and DIR itself is created. Raises the same :class:`SceneError` sentence everywhere."""
+    target = os.path.abspath(path)
+    folder = os.path.dirname(target)
     if not os.path.isdir(folder):
-        raise SceneError(f"the output folder {folder!r} does not exist", key=flag)
-    if os.path.isdir(path):
-        raise SceneError(f"the output path {path!r} is a folder (expected an image file name)", key=flag)
+        raise SceneError(f"the output folder {os.path.dirname(path) or folder!r} does not exist "
+                         "(create it first; relightjax creates only the last folder of a folder output)", key=flag)
+    if creates:
+        if os.path.exists(target) and not os.path.isdir(target):
+            raise SceneError(f"the output path {path!r} is a file (expected a folder)", key=flag)
+    elif os.path.isdir(target):
+        raise SceneError(f"the output path {path!r} is a folder (expected a file name)", key=flag)
     return path
+
+
+def _check_output_image(path: str, flag: str = "-o", exts=_IMAGE_EXTS, why: str = "") -> str:
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in exts:
+        raise SceneError(f"expected an image file name ending in one of {', '.join(exts)}{why}, got {path!r}",
+                         key=flag)
+    return check_output_folder(path, flag)
+
+
+def _check_output_yaml(path: str, flag: str) -> str:
+    if not path.lower().endswith((".yaml", ".yml")):
+        raise SceneError(f"expected a lighting file name ending in .yaml, got {path!r}", key=flag)
+    return check_output_folder(path, flag)
+
+
+def _check_yaml_input(path: str, folder_holds: str | None = None) -> None:
+    """Read a YAML input once before the heavy imports, so a missing file or a syntax error is
+    reported at once (the same sentence the loaders give; they read the file again)."""
+    from .config import load_yaml
+
+    if folder_holds and os.path.isdir(path):
+        path = os.path.join(path, folder_holds)
+    load_yaml(path)
 
 
 def _write_images(outputs) -> None:
@@ -55,27 +111,42 @@ def _write_images(outputs) -> None:
         raise
 
 
-def _bake_options(args):
-    from .bake import BakeOptions
-
+def _check_bake_args(args) -> None:
     for name in ("sun_samples", "sky_samples"):
         v = getattr(args, name)
         if v < (1 if name == "sun_samples" else 0):
             raise SceneError(f"expected a count >= {1 if name == 'sun_samples' else 0}, got {v}",
                              key="--" + name.replace("_", "-"))
+
+
+def _bake_options(args):
+    """The bake flags as BakeOptions (checked first by :func:`_check_bake_args`, which imports nothing)."""
+    _check_bake_args(args)
+    from .bake import BakeOptions
+
     return BakeOptions(sun_samples=args.sun_samples, sky_samples=args.sky_samples, seed=args.seed)
 
 
 def cmd_relight(args) -> int:
-    from .pipeline import prepare
-    from .scene import load_lighting, load_scene
-
     _check_output_image(args.output)
     if args.ratio:
-        _check_output_image(args.ratio, "--ratio")
-    options = _bake_options(args)
-    scene = load_scene(args.scene)
-    target = load_lighting(args.lighting)
+        _check_output_image(args.ratio, "--ratio", _FLOAT_IMAGE_EXTS,
+                            " (the ratio map I_r/I_o is unbounded floats, which 8/16-bit formats would clip at 1)")
+    if args.save_original:
+        if args.original == "given":
+            raise SceneError("--save-original writes the estimated original lighting: use it with --original fit|crude",
+                             key="--save-original")
+        _check_output_yaml(args.save_original, "--save-original")
+    _check_bake_args(args)
+    _check_yaml_input(args.scene, "scene.yaml")
+    _check_yaml_input(args.lighting)
+
+    from . import progress
+    from .scene import load_lighting, load_scene
+
+    with progress.step("loading the scene"):
+        scene = load_scene(args.scene)
+        target = load_lighting(args.lighting)
     if args.original == "given":
         if scene.lighting is None:
             raise SceneError("the scene has no original 'lighting' block, which `relight` needs as the original "
@@ -83,8 +154,19 @@ def cmd_relight(args) -> int:
                              path=args.scene, key="lighting")
         original = scene.lighting
     else:
-        original, _ = _estimate(scene, args.original)
-    prep = prepare(scene, original=original, options=options, interreflection=args.interreflection)
+        with progress.step(f"estimating the original lighting ({args.original})"):
+            original, _ = _estimate(scene, args.original)
+        print(f"original lighting ({args.original}): {_describe_lighting(original)}")
+        if args.save_original:
+            from .scene import save_lighting
+
+            save_lighting(original, args.save_original)
+            print(f"wrote {args.save_original}")
+    from .pipeline import prepare
+
+    options = _bake_options(args)
+    with progress.step("preparing the scene (rasterise, bake I_o)"):
+        prep = prepare(scene, original=original, options=options, interreflection=args.interreflection)
     relit, aux = prep.relighter(target, return_aux=True)
     _write_images([(args.output, relit)] + ([(args.ratio, aux["ratio"])] if args.ratio else []))
     ir = prep.interreflection
@@ -114,35 +196,46 @@ def cmd_fit(args) -> int:
     import json
     import time
 
+    _check_output_yaml(args.output, "-o")
+    _check_yaml_input(args.scene, "scene.yaml")
+    capture = _capture_flags(args)
+
+    from . import progress
     from .scene import load_scene, save_lighting
 
-    if not args.output.lower().endswith((".yaml", ".yml")):
-        raise SceneError(f"expected a lighting file name ending in .yaml, got {args.output!r}", key="-o")
-    if not os.path.isdir(os.path.dirname(os.path.abspath(args.output))):
-        raise SceneError("the output folder does not exist", key="-o")
-    if os.path.isdir(args.output):
-        raise SceneError(f"the output path {args.output!r} is a folder (expected a lighting file name)", key="-o")
-    scene = load_scene(args.scene)
-    capture = _capture_flags(args)
+    with progress.step("loading the scene"):
+        scene = load_scene(args.scene)
     t0 = time.perf_counter()
     from .calibrate import NotIdentifiable
     from .pipeline import estimate_lighting
 
     try:
-        lighting, info = estimate_lighting(scene, args.method, indirect=args.indirect, source=args.source,
-                                           capture=capture)
+        with progress.step(f"estimating the lighting ({args.method})"):
+            lighting, info = estimate_lighting(scene, args.method, indirect=args.indirect, source=args.source,
+                                               capture=capture)
     except NotIdentifiable as e:  # a property of the photo, not a crash: say it as bad input
         card = args.source == "card" or (args.source == "auto" and scene.calibration is not None)
         raise SceneError(f"cannot estimate the lighting from the {'calibration card' if card else 'scene (no calibration card)'}: {e}",
                          path=scene.path, key="calibration" if card else "image") from None
     info["wall_s"] = time.perf_counter() - t0
     save_lighting(lighting, args.output)
-    d = lighting.to_dict()
-    print(f"wrote {args.output}: ambient {[round(x, 4) for x in d['ambient']]}, "
-          f"sun {[round(x, 4) for x in d['lights'][0]['direction']]} "
-          f"irradiance {[round(x, 4) for x in d['lights'][0]['irradiance']]}")
+    print(f"wrote {args.output}: {_describe_lighting(lighting)}")
     print(json.dumps(info))
     return 0
+
+
+def _describe_lighting(lighting) -> str:
+    """One line: the ambient and each light (what `fit` and `relight --original fit` print)."""
+    d = lighting.to_dict()
+    parts = [f"ambient {[round(x, 4) for x in d['ambient']]}"]
+    for light in d["lights"]:
+        if light["type"] == "sun":
+            parts.append(f"sun {[round(x, 4) for x in light['direction']]} "
+                         f"irradiance {[round(x, 4) for x in light['irradiance']]}")
+        else:
+            parts.append(f"point {[round(x, 4) for x in light['position']]} "
+                         f"intensity {[round(x, 4) for x in light['intensity']]}")
+    return ", ".join(parts)
 
 
 def _vector_flag(text, key):
@@ -189,9 +282,15 @@ def _capture_flags(args) -> dict:
 
 
 def cmd_demo(args) -> int:
+    check_output_folder(args.output, creates=True)
+    _check_bake_args(args)
+    if args.frames < 1:
+        raise SceneError(f"expected a count >= 1, got {args.frames}", key="--frames")
     from .demo import run_demo
 
-    run_demo(args.output, options=_bake_options(args), frames=args.frames, interreflection=args.interreflection)
+    options = _bake_options(args)
+
+    run_demo(args.output, options=options, frames=args.frames, interreflection=args.interreflection)
     return 0
 
 
@@ -208,7 +307,9 @@ def _add_bake_args(p):
                         "(the paper's direct model)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The CLI's parser. ``command``: build only that subcommand's own arguments (the others are
+    listed by name and help, their modules not imported); None builds every command."""
     ap = argparse.ArgumentParser(prog="relightjax", description="Model-based image relighting in JAX.")
     sub = ap.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="relight the bundled scene under new lightings and write a Fig. 3 panel")
@@ -220,9 +321,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene", help="scene.yaml (its 'lighting' is the original lighting)")
     p.add_argument("lighting", help="LIGHTING.yaml: the new lighting")
     p.add_argument("-o", "--output", required=True, help="output image (.exr linear, .png sRGB, ...)")
-    p.add_argument("--ratio", help="also write the ratio map I_r/I_o (float, best as .exr)")
+    p.add_argument("--ratio", help="also write the ratio map I_r/I_o as floats (.exr or .hdr)")
     p.add_argument("--original", choices=("given", "fit", "crude"), default="given",
-                   help="original lighting: the scene's 'lighting' block (default), or estimated from the card")
+                   help="original lighting: the scene's 'lighting' block (default), or estimated from the card "
+                        "(printed)")
+    p.add_argument("--save-original", metavar="LIGHTING.yaml",
+                   help="with --original fit|crude: also write the estimated original lighting to this file")
     _add_bake_args(p)
     p.set_defaults(func=cmd_relight)
     p = sub.add_parser("fit", help="estimate the original lighting from the calibration card or the scene's shadows")
@@ -249,24 +353,37 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--sun-from-exif", action="store_true",
                    help="take the sun from the photo's EXIF time and GPS position (with --north/--up)")
     p.set_defaults(func=cmd_fit)
-    from .experiment import add_parser as _add_run_parser
-
-    _add_run_parser(sub)
-    from .bench import add_parser as _add_bench_parser
-
-    _add_bench_parser(sub)
-    from .capture.cli import add_parsers as _add_capture_parsers
-
-    _add_capture_parsers(sub)
-    from .view.server import add_parser as _add_view_parser
-
-    _add_view_parser(sub)
+    registered = set()
+    for name, module, register, help_line in _EXTERNAL:
+        if name in sub.choices:  # registered with its sibling (calibrate and hdr share a module)
+            continue
+        if command is None or command == name:
+            if (module, register) not in registered:
+                registered.add((module, register))
+                getattr(importlib.import_module(module, __package__), register)(sub)
+        else:
+            sub.add_parser(name, help=help_line, add_help=False)
     return ap
 
 
+def _command_of(argv) -> str:
+    """The subcommand named in ``argv`` ('' for none: the top-level help or a usage error)."""
+    names = {"demo", "relight", "fit"} | {e[0] for e in _EXTERNAL}
+    for a in argv:
+        if not a.startswith("-"):
+            return a if a in names else ""
+    return ""
+
+
+_FOLDER_OUTPUTS = ("run",)  # external commands whose -o is a folder they create (demo checks its own)
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(_command_of(argv)).parse_args(argv)
     try:
+        if args.command in _FOLDER_OUTPUTS and getattr(args, "output", None):
+            check_output_folder(args.output, creates=True)
         return args.func(args)
     except SceneError as e:
         print(f"relightjax: error: {e}", file=sys.stderr)

@@ -62,10 +62,26 @@ def bundle(tmp_path_factory):
 def test_relight_end_to_end_exr_and_png(bundle, tmp_path):
     out = tmp_path / "relit.exr"
     assert main(["relight", str(bundle / "scene.yaml"), str(bundle / "target.yaml"), "-o", str(out),
-                 "--sun-samples", "1", "--sky-samples", "0", "--ratio", str(tmp_path / "ratio.exr")]) == 0
+                 "--sun-samples", "1", "--sky-samples", "0", "--interreflection", "off",
+                 "--ratio", str(tmp_path / "ratio.exr")]) == 0
     img = read_image(str(out))
     assert img.shape == (60, 80, 3) and np.all(np.isfinite(img))
-    # the relit ground is the albedo 0.6 under the new lighting: albedo/pi * I_r for lit pixels
+    # the relit scene is the albedo 0.6 under the new lighting: albedo/pi * I_r, with I_r baked
+    # here independently of the CLI (pixel centres, hard shadows)
+    V, F, P = box_on_plane()
+    cam = look_at_camera([6, -5, 4], [0, 0, 0.3], 80, 60, 75.0)
+    geom = prepare_geometry(V, F, P)
+    gb = rasterize(geom, cam)
+    ln = Lighting.create(ambient=LIGHT_N["ambient"],
+                         suns=[(LIGHT_N["lights"][0]["direction"], LIGHT_N["lights"][0]["irradiance"])],
+                         points=[(LIGHT_N["lights"][1]["position"], LIGHT_N["lights"][1]["intensity"])])
+    Ir = np.asarray(bake(gb, geom, ln, BakeOptions(sun_samples=1)).irradiance)
+    valid = np.asarray(gb.valid)
+    want = 0.6 / np.pi * Ir[valid]
+    close = np.all(np.abs(img[valid] - want) <= 1e-4 * np.maximum(want, 1e-3), -1)
+    # the CLI's bake averages the original sun's shadow-edge pixels over 2x2 sub-pixels
+    # (BakeOptions.footprint), the photo here was made at pixel centres: those few pixels differ
+    assert close.mean() >= 0.95, close.mean()
     ratio = read_image(str(tmp_path / "ratio.exr"))
     assert ratio.max() > 1.0  # floats, not clamped
     assert main(["relight", str(bundle / "scene.yaml"), str(bundle / "target.yaml"), "-o",
@@ -164,6 +180,10 @@ BAD_MORE = [
     ("yaml-tag", ["relight", "{b}/scene.yaml", "{b}/tag.yaml", "-o", "{t}/out.exr"], "tag.yaml"),
     ("out-is-folder", ["relight", "{b}/scene.yaml", "{b}/target.yaml", "-o", "{t}/outdir.exr"], "is a folder"),
     ("ratio-is-folder", R + ["--ratio", "{t}/outdir.exr"], "--ratio"),
+    ("ratio-8-bit", R + ["--ratio", "{t}/out_ratio.png"], "unbounded floats"),
+    ("ratio-tiff", R + ["--ratio", "{t}/out_ratio.tif"], "--ratio"),
+    ("save-original-given", R + ["--save-original", "{t}/out_l.yaml"], "--original fit|crude"),
+    ("save-original-ext", R + ["--original", "crude", "--save-original", "{t}/out_l.txt"], "--save-original"),
     ("fit-no-calibration", ["fit", "{b}/scene.yaml", "-o", "{t}/out.yaml"], "calibration"),
     ("fit-part-missing", ["fit", "{b}/calib.yaml", "-o", "{t}/out.yaml"], "no part 'lid'"),
     ("fit-scene-missing", ["fit", "{b}/nothere.yaml", "-o", "{t}/out.yaml"], "nothere.yaml"),
@@ -230,3 +250,78 @@ def test_fit_indirect_flag_reaches_the_estimate(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:  # argparse: a value outside the choices is exit 2
         main(["fit", demo_scene_path(), "-o", str(out), "--indirect", "bounce"])
     assert e.value.code == 2
+
+
+# ----------------------------------------------------------------------------- issue 13 / 16 additions
+def _imported_after(code: str) -> set:
+    """Heavy modules a fresh interpreter has imported after running ``code``."""
+    probe = (f"import sys\n{code}\n"
+             "heavy = ('jax', 'jaxlib', 'equinox', 'colour', 'OpenImageIO', 'trimesh', 'matplotlib', 'scipy')\n"
+             "print('HEAVY:', ' '.join(sorted(m for m in sys.modules if m.split('.')[0] in heavy)))")
+    p = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
+    return set(p.stdout.splitlines()[-1].removeprefix("HEAVY:").split())
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["relight", "--help"], ["fit", "--help"], ["demo", "--help"],
+                                  ["relight", "missing.yaml", "t.yaml", "-o", "x.exr"],
+                                  ["relight", "s.yaml", "t.yaml", "-o", "x.png", "--ratio", "r.png"],
+                                  ["fit", "missing.yaml", "-o", "nodir/L.yaml"]])
+def test_help_and_input_errors_import_no_jax(argv, tmp_path):
+    # `relightjax --help` and an input error answer before JAX / colour-science load (they take
+    # seconds); the seconds themselves are measured outside the tests (docs/cli.md)
+    code = (f"import os; os.chdir({str(tmp_path)!r})\nfrom relightjax.cli import main\n"
+            f"try:\n    rc = main({argv!r})\nexcept SystemExit as e:\n    rc = e.code\nassert rc in (0, 2), rc")
+    assert _imported_after(code) == set()
+
+
+def test_listed_help_lines_match_each_commands_own():
+    # the top-level listing names the other modules' commands without importing them
+    # (cli._EXTERNAL); each line must be the help the command registers for itself
+    from relightjax.cli import build_parser
+
+    def listing(ap):
+        sub = next(a for a in ap._actions if a.dest == "command")
+        return {a.dest: a.help for a in sub._choices_actions}
+
+    lazy, full = listing(build_parser("")), listing(build_parser())
+    assert lazy == full and set(full) >= {"demo", "relight", "fit", "run", "bench", "calibrate", "hdr", "view"}
+
+
+NODIR = [
+    ("relight", ["relight", "{b}/scene.yaml", "{b}/target.yaml", "-o", "{t}/nodir/out.exr"]),
+    ("fit", ["fit", "{b}/scene.yaml", "-o", "{t}/nodir/out.yaml"]),
+    ("demo", ["demo", "-o", "{t}/nodir/out"]),
+    ("run", ["run", os.path.join(os.path.dirname(__file__), "..", "configs", "paper_fig1.yaml"), "-o",
+             "{t}/nodir/out"]),
+]
+
+
+def test_one_output_folder_rule_and_message(bundle, tmp_path, capfd):
+    # relight/fit name a file, demo/run a folder they create: the folder that holds the output
+    # must exist, and each command says so in the same words
+    msgs = []
+    for _, argv in NODIR:
+        capfd.readouterr()
+        assert main([a.format(b=bundle, t=tmp_path) for a in argv]) == 2
+        err = capfd.readouterr().err.strip()
+        assert len(err.splitlines()) == 1, err
+        msgs.append(err.replace(str(tmp_path), "T"))
+    assert len(set(msgs)) == 1 and "the output folder 'T/nodir' does not exist" in msgs[0], msgs
+    assert os.listdir(tmp_path) == []
+
+
+def test_relight_original_crude_prints_and_saves_the_estimate(tmp_path, capsys):
+    from relightjax.cli import _describe_lighting
+    from relightjax.demo import demo_scene_path
+    from relightjax.scene import load_lighting
+
+    root = os.path.dirname(demo_scene_path())
+    saved = tmp_path / "original.yaml"
+    assert main(["relight", demo_scene_path(), os.path.join(root, "targets", "sun_moved.yaml"), "-o",
+                 str(tmp_path / "relit.exr"), "--original", "crude", "--save-original", str(saved),
+                 "--sun-samples", "1", "--interreflection", "off"]) == 0
+    out = capsys.readouterr().out
+    lo = load_lighting(str(saved))
+    assert lo.num_suns == 1
+    # what it printed is what it saved (rounded to 4 digits in both)
+    assert f"original lighting (crude): {_describe_lighting(lo)}" in out, out
