@@ -73,7 +73,7 @@ def ratio_figure(path, photo, irr_o, irr_r, ratio, relit, valid, title: str = ""
     ax[1].set_title("I_r (new irradiance)")
     im = ax[2].imshow(r, cmap=cmap, norm=LogNorm(vmin=sc["lo"], vmax=sc["hi"]), interpolation="nearest")
     ax[2].set_title("ratio I_r / I_o (luminance, log)")
-    bar = fig.colorbar(im, ax=ax[2], fraction=0.046, extend=sc["extend"])
+    fig.colorbar(im, ax=ax[2], fraction=0.046, extend=sc["extend"])
     ax[2].set_xlabel(_scale_label(sc), fontsize=8)
     ax[3].imshow(_display(relit, 1.0))
     ax[3].set_title("relit photo")
