@@ -1,4 +1,6 @@
-# Accuracy experiment: relightjax vs Mitsuba 3 ground truth (python experiments/accuracy.py).
+# Accuracy experiment: relightjax vs Mitsuba 3 ground truth: relightjax run configs/accuracy.yaml
+# (paths are relative to this file; python experiments/accuracy.py is the same run).
+kind: accuracy
 # Bundles under out_dir are reused when these render settings and the scene description are
 # unchanged (a fingerprint in each bundle's reference.json); anything else re-renders them.
 # Mitsuba's ldsampler wants a square power of two for every sample count (16, 64, 256, 1024):
@@ -12,10 +14,10 @@ seed: 0
 noise_seed: 1         # second render of the original lighting: the Monte Carlo noise floor
 variant: null         # null: llvm_ad_rgb if it works here, else scalar_rgb
 direct_world: true    # direct-integrator renders for the error budget
-out_dir: outputs/accuracy
-json: outputs/accuracy/accuracy.json
-markdown: docs/accuracy.md
-figure: docs/accuracy_errors.png
+out_dir: ../outputs/accuracy              # the bundle cache (null: inside the run folder)
+json: ../outputs/accuracy/accuracy.json   # copies beside the run folder's (null: none)
+markdown: ../docs/accuracy.md             # its generated tables, between the markers
+figure: ../docs/accuracy_errors.png
 bake:                 # relightjax.bake.BakeOptions of the per-pixel bake
   sun_samples: 64
   sky_samples: 0      # the paper's constant ambient
@@ -46,5 +48,23 @@ scenes:
     bake: {sun_samples: 16}
     vertex: {sun_samples: 4}
     # off by default (3 more minutes: 2x2 bakes of 24k triangles); run them with
-    # python experiments/accuracy.py --scenes clutter --diagnostics --no-vertex --no-docs --json outputs/accuracy/clutter_diagnostics.json
+    # relightjax run configs/accuracy.yaml --set only=[clutter] --set override_diagnostics=true
+    #   --set override_vertex=false --set markdown=null --set figure=null
+    #   --set json=../outputs/accuracy/clutter_diagnostics.json
     diagnostics: {enabled: false, sun_samples: 4}
+
+small:   # relightjax run --small: 40x30, 4 spp, scalar_rgb (no LLVM), the courtyard only (tests/test_runner.py)
+  resolution: [40, 30]
+  spp: 4
+  white_spp: 4
+  aux_spp: 4
+  variant: scalar_rgb
+  direct_world: false
+  out_dir: null
+  json: null
+  markdown: null
+  figure: null
+  bake: {sun_samples: 4, sky_samples: 0, seed: 0}
+  vertex: {enabled: true, min_level: 2, max_level: 3, tol: 0.05, sun_samples: null}
+  scenes:
+    courtyard: {}

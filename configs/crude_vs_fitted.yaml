@@ -1,8 +1,9 @@
 # Crude (the paper's section 5) vs fitted (optimistix) light estimation.
-#   python experiments/crude_vs_fitted.py configs/crude_vs_fitted.yaml
+#   relightjax run configs/crude_vs_fitted.yaml       (paths relative to this file)
+kind: crude_vs_fitted
 bundles:
-  - relightjax/data/demo          # the bundled Mitsuba scene
-  - outputs/validation            # python experiments/make_validation_scene.py (skipped if absent)
+  - bundled:demo                  # the bundled Mitsuba scene
+  - ../outputs/validation         # python experiments/make_validation_scene.py (skipped if absent)
 conditions:                       # photo degradations applied before estimation
   - {name: clean}
   - {name: noise_1pct, noise: 0.01}
@@ -29,5 +30,14 @@ variants:                         # re-rendered with Mitsuba (outputs/crude_vs_f
       - {name: fit_paper, indirect: none}
 seed: 0
 sun_samples: 64                   # bake of I_o for the relighting comparison
-output: outputs/crude_vs_fitted   # JSON; the Markdown report goes into docs/crude_vs_fitted.md
-markdown: docs/crude_vs_fitted.md
+output: ../outputs/crude_vs_fitted   # the variants' bundle cache (null: inside the run folder)
+markdown: ../docs/crude_vs_fitted.md  # the report, between its markers (null: the run folder's copy only)
+
+small:   # relightjax run --small: the bundled demo, the clean photo, the crude estimate (tests/test_runner.py)
+  bundles: [bundled:demo]
+  conditions: [{name: clean}]
+  fits: []                      # the crude estimate only (a fit of the 640x480 card takes ~30 s)
+  variants: []
+  sun_samples: 2
+  output: null
+  markdown: null

@@ -10,3 +10,4 @@ targets:
 - bundle:point_light
 - bundle:sunset
 metrics: true
+small: {resolution_scale: 0.25, bake: {sun_samples: 2}, targets: [bundle:sun_moved]}   # relightjax run --small

@@ -1,19 +1,20 @@
-# Run time against error (issue 5): python experiments/runtime_vs_error.py
+# Run time against error: relightjax run configs/runtime_vs_error.yaml (paths relative to this file)
 # Relighting error against Mitsuba ground truth versus bake time and per-frame time, one knob at
 # a time around a baseline (per pixel, full resolution, hard sun in the frame, constant ambient).
-# `python experiments/runtime_vs_error.py --small` runs the `small` block below (CI, < 1 min;
-# tests/test_runtime_vs_error.py), writing under outputs/runtime_vs_error/small/ only.
+# `relightjax run configs/runtime_vs_error.yaml --small` runs the `small` block below (CI, < 1 min;
+# tests/test_runtime_vs_error.py), writing into its run folder only.
+kind: runtime_vs_error
 
 # Mitsuba bundles: these are configs/accuracy.yaml's render settings, so the bundles
-# experiments/accuracy.py left in outputs/accuracy/ are reused in place (checked by fingerprint,
+# the accuracy experiment left in outputs/accuracy/ are reused in place (checked by fingerprint,
 # never modified); otherwise they are rendered once into out_dir/bundles and reused from then on
 render: {resolution: [640, 480], spp: 256, white_spp: 64, aux_spp: 64, max_depth: -1, seed: 0,
          noise_seed: 1, variant: null, direct_world: true}
-reuse_dirs: [outputs/accuracy]
-out_dir: outputs/runtime_vs_error
-json: docs/performance_runtime_vs_error.json
-figure: docs/performance_runtime_vs_error.png
-markdown: docs/performance.md      # only the part between the runtime-vs-error markers
+reuse_dirs: [../outputs/accuracy]
+out_dir: ../outputs/runtime_vs_error   # bundles rendered here (null: inside the run folder)
+json: ../docs/performance_runtime_vs_error.json   # copies beside the run folder's (null: none)
+figure: ../docs/performance_runtime_vs_error.png
+markdown: ../docs/performance.md      # only the part between the runtime-vs-error markers
 frames: 15                          # timed frames per target after the compile call (median)
 frame_budget_s: 8.0                 # ... or fewer (at least 2) once they have taken this long
 bake_repeat_max_s: 40.0             # bakes quicker than this cold are run again and timed warm
@@ -52,7 +53,10 @@ small:   # --small: 80x60, 16 spp, Mitsuba scalar_rgb (no LLVM), the courtyard o
   render: {resolution: [80, 60], spp: 16, white_spp: 16, aux_spp: 16, max_depth: -1, seed: 0,
            noise_seed: 1, variant: scalar_rgb, direct_world: false}
   reuse_dirs: []
-  out_dir: outputs/runtime_vs_error/small   # bundles, JSON, figure and a performance.md copy
+  out_dir: null                 # bundles, JSON, figure and the Markdown section in the run folder
+  json: null
+  figure: null
+  markdown: null
   frames: 3
   base: {sun_samples: 4, sky_samples: 0, seed: 0}
   grid:

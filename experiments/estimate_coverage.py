@@ -20,14 +20,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import glob
-import importlib.util
 import json
 import os
 import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
 BUNDLES = ["relightjax/data/demo", "outputs/estimate/courtyard", "outputs/accuracy/bright_yard",
            "outputs/estimate/clutter"]
 CONDITIONS = [{"name": "clean"}, {"name": "noise1%", "noise": 0.01}, {"name": "jpeg80_exp0.8", "jpeg": 80,
@@ -35,10 +33,9 @@ CONDITIONS = [{"name": "clean"}, {"name": "noise1%", "noise": 0.01}, {"name": "j
 
 
 def _degrade():
-    spec = importlib.util.spec_from_file_location("cvf", os.path.join(HERE, "crude_vs_fitted.py"))
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
-    return m.degrade
+    from relightjax.reference.crude_vs_fitted import degrade
+
+    return degrade
 
 
 def angle_deg(a, b):

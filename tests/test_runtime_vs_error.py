@@ -1,13 +1,13 @@
-"""The run-time-against-error experiment (experiments/runtime_vs_error.py) in its small version:
-80x60 Mitsuba ``scalar_rgb`` renders of the courtyard (rendered into a temporary folder), one or
-two points per family. Checks the JSON (a point for every family, finite numbers), the Pareto
+"""The run-time-against-error experiment (``relightjax run configs/runtime_vs_error.yaml --small``,
+the runner's ``runtime_vs_error`` kind over :mod:`relightjax.reference.runtime`): 80x60 Mitsuba
+``scalar_rgb`` renders of the courtyard (rendered into the run folder), one or two points per family. Checks the JSON (a point for every family, finite numbers), the Pareto
 fronts (no front point is dominated, every other point is), the figure and the Markdown section
 written between its markers without touching the rest of the file. About 45 s on 2 shared cores.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import glob
 import json
 import math
 import os
@@ -22,15 +22,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = os.path.join(ROOT, "configs", "runtime_vs_error.yaml")
 
 
-def _module():
-    spec = importlib.util.spec_from_file_location("runtime_vs_error",
-                                                  os.path.join(ROOT, "experiments", "runtime_vs_error.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from relightjax.experiment import run_config  # noqa: E402
+from relightjax.reference import runtime as rve  # noqa: E402
 
-
-rve = _module()
 PRE = "# Performance\n\nhand-written text that must survive\n"
 POST = "\ntext after the section, also kept\n"
 
@@ -40,7 +34,10 @@ def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("rve")
     # a document with the markers and text on both sides: only the inside may change
     (out / "performance.md").write_text(PRE + "\n" + rve.BEGIN + "\nold section\n" + rve.END + POST)
-    assert rve.main(["--small", "--out", str(out)]) == 0
+    run = run_config(CONFIG, [f"markdown={out / 'performance.md'}"], str(out / "runs"), small=True)
+    for name in ("runtime_vs_error.json", "runtime_vs_error.png", "runtime_vs_error.md"):
+        os.replace(os.path.join(run, name), out / name)
+    assert glob.glob(os.path.join(run, "bundles", "courtyard", "gt", "*.exr"))  # out_dir null: bundles in the run
     return out
 
 
@@ -125,7 +122,7 @@ def test_in_frame_upsampling_is_bilinear(k):
     import numpy as np
 
     x = np.random.default_rng(k).random((12, 10, 3)).astype(np.float32)
-    y = np.asarray(rve._up_axis(rve._up_axis(x, k, 0), k, 1))
+    y = np.asarray(rve.up_axis(rve.up_axis(x, k, 0), k, 1))
     assert y.shape == (12 * k, 10 * k, 3)
     np.testing.assert_allclose(y, rve.upsample(x, (12 * k, 10 * k)), atol=1e-6)
 
@@ -136,7 +133,10 @@ def test_figure_and_markdown_section(run_dir, report):
     assert text.startswith(PRE) and text.endswith(rve.END + POST)
     inside = text.split(rve.BEGIN, 1)[1].split(rve.END, 1)[0]
     assert "old section" not in inside
-    assert "python experiments/runtime_vs_error.py --small --out" in inside
+    assert "relightjax run" in inside and "runtime_vs_error.yaml" in inside
+    # the run folder's own copy of the section, with the figure beside it
+    own = (run_dir / "runtime_vs_error.md").read_text()
+    assert "](runtime_vs_error.png)" in own and "Pareto front: error vs per-frame time" in own
     assert "Load average" in inside and "Pareto front: error vs per-frame time" in inside
     assert inside.count("| courtyard |") == len(report["points"]) + sum(len(v) for f in report["pareto"].values()
                                                                        for v in f.values())

@@ -1,9 +1,10 @@
 """Interreflection experiment: relighting with ``interreflection`` off / on / auto against
 Mitsuba's path-traced truth, beside the best local-illumination oracles.
 
-``experiments/interreflection.py`` is the command line, ``configs/interreflection.yaml`` the
-settings (the render settings are those of ``configs/accuracy.yaml``, so the bundles under
-``outputs/accuracy/`` are shared). Per scene and target it reports PSNR (sRGB, as the accuracy
+``relightjax run configs/interreflection.yaml`` runs it (kind ``interreflection``;
+``experiments/interreflection.py`` is a thin entry point over the same function; the render
+settings are those of ``configs/accuracy.yaml``, so the bundles under ``outputs/accuracy/`` are
+shared). Per scene and target it reports PSNR (sRGB, as the accuracy
 report) of ``off`` (the paper's model), ``on``, ``auto``, both oracles of
 :mod:`relightjax.reference.accuracy` (``oracle``: Mitsuba's direct light + constant ambient;
 ``oracle_sky``: + Mitsuba's sky occlusion) and the unrelit photo; the same on the direct-only
@@ -21,21 +22,15 @@ import time
 
 import numpy as np
 
+from ..timing import time_calls
 from . import accuracy as acc
+from .common import read_linear, write_section
 
 MODES = ("off", "on", "auto")
 
 
 def _frame_ms(fn, lt, n: int = 7) -> float:
-    import jax
-
-    jax.block_until_ready(fn(lt))
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(lt))
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1e3)
+    return time_calls(lambda: fn(lt), n)["median_ms"]
 
 
 def evaluate(name: str, bundle_dir, s: dict, transport: dict | None = None, modes=MODES, direct_world: bool = True,
@@ -55,11 +50,11 @@ def evaluate(name: str, bundle_dir, s: dict, transport: dict | None = None, mode
     topts = dataclasses.replace(transport_options_of(scene), **(transport or {}))
     photo = np.asarray(scene.photo, np.float32)
     white = os.path.join(d, "white")
-    D_o = acc._read(os.path.join(white, "direct_original.exr"))
-    sky = acc._read(os.path.join(white, "sky.exr"))
+    D_o = read_linear(os.path.join(white, "direct_original.exr"))
+    sky = read_linear(os.path.join(white, "sky.exr"))
     amb_o = np.asarray(scene.lighting.ambient, np.float32)
     aux = os.path.join(d, "aux")
-    photo_d = acc._read(os.path.join(aux, "direct_original.exr")) if direct_world else None
+    photo_d = read_linear(os.path.join(aux, "direct_original.exr")) if direct_world else None
     preps, preps_d, out = {}, {}, {"scene": name, "width": scene.camera.width, "height": scene.camera.height,
                                    "triangles": int(scene.mesh.num_triangles), "modes": {}, "targets": {}}
     for m in modes:
@@ -84,10 +79,10 @@ def evaluate(name: str, bundle_dir, s: dict, transport: dict | None = None, mode
     valid = np.asarray(preps[modes[0]].gbuffer.valid)
     for t in names:
         lt = load_lighting(os.path.join(d, "targets", f"{t}.yaml"))
-        gt = acc._read(os.path.join(d, "gt", f"{t}.exr"))
-        D_r = acc._read(os.path.join(white, f"direct_{t}.exr"))
+        gt = read_linear(os.path.join(d, "gt", f"{t}.exr"))
+        D_r = read_linear(os.path.join(white, f"direct_{t}.exr"))
         amb_r = np.asarray(lt.ambient, np.float32)
-        oracle, oracle_sky = acc._oracles(photo, D_o, D_r, sky, amb_o, amb_r)
+        oracle, oracle_sky = acc.oracles(photo, D_o, D_r, sky, amb_o, amb_r)
         imgs = {m: np.asarray(preps[m].relighter(lt)) for m in modes}
         imgs.update(oracle=oracle, oracle_sky=oracle_sky, photo=photo)
         rec = {k: acc.image_metrics(v, gt, valid) for k, v in imgs.items()}
@@ -95,8 +90,8 @@ def evaluate(name: str, bundle_dir, s: dict, transport: dict | None = None, mode
         best = max(rec["oracle"]["psnr"], rec["oracle_sky"]["psnr"])
         rec["on_minus_best_oracle_db"] = rec["on"]["psnr"] - best if "on" in rec else None
         if photo_d is not None:
-            gt_d = acc._read(os.path.join(aux, f"direct_{t}.exr"))
-            od, osd = acc._oracles(photo_d, D_o, D_r, sky, amb_o, amb_r)
+            gt_d = read_linear(os.path.join(aux, f"direct_{t}.exr"))
+            od, osd = acc.oracles(photo_d, D_o, D_r, sky, amb_o, amb_r)
             rec["direct_world"] = {m: acc.image_metrics(np.asarray(preps_d[m].relighter(lt)), gt_d, valid)
                                    for m in modes}
             rec["direct_world"].update(oracle=acc.image_metrics(od, gt_d, valid),
@@ -155,3 +150,11 @@ def markdown(report: dict) -> str:
                  f"{ir['indirect_share']:.2f} | {'on' if sc['modes']['auto']['interreflection']['on'] else 'off'} | "
                  f"{'on' if sc['modes']['auto'].get('direct_world_on') else 'off'} |")
     return "\n".join(L) + "\n"
+
+
+TABLES_BEGIN, TABLES_END = "<!-- tables -->", "<!-- /tables -->"
+
+
+def write_tables(report: dict, path) -> None:
+    """Replace the tables between the ``<!-- tables -->`` markers of ``path`` (docs/interreflection.md)."""
+    write_section(path, markdown(report), TABLES_BEGIN, TABLES_END)
