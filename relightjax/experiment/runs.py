@@ -126,6 +126,7 @@ def run_script(script: str, config: str, doc: str, argv=None) -> int:
 
     config = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(script))), "configs", config)
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("config_file", nargs="?", help="the config (as --config)")
     ap.add_argument("--config", default=config, help=f"the config (default {config})")
     ap.add_argument("--small", action="store_true", help="the config's 'small' block (tests, CI)")
     ap.add_argument("--scenes", nargs="*", help="a subset of the config's scenes")
@@ -134,6 +135,7 @@ def run_script(script: str, config: str, doc: str, argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="as relightjax run --set")
     ap.add_argument("-o", "--output", help="root folder of the runs (default ./outputs)")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    a.config = a.config_file or a.config
     sets = list(a.set)
     if a.scenes:
         sets.append("only=[" + ", ".join(a.scenes) + "]")
