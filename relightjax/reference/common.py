@@ -22,6 +22,30 @@ def merge(base: dict, over: dict, where: str, open_keys=("scenes",)) -> dict:
     return out
 
 
+def load_settings(defaults: dict, path=None, layers=(), scene_keys=(), open_keys=("scenes",)) -> dict:
+    """``defaults``, then the YAML file ``path``, then each ``(where, mapping)`` of ``layers``, merged
+    (:func:`merge`); a scene of ``scenes`` with a key outside ``scene_keys`` is a ``KeyError``.
+    A layer may be a callable of the settings so far (e.g. their own ``small`` block). The
+    runner's keys of a config file (``kind``, ``name``, and ``small`` unless a default) are
+    skipped; its paths are left as written (``relightjax run`` resolves them against the file's
+    folder)."""
+    import yaml
+
+    cfg = copy.deepcopy(defaults)
+    if path is not None:
+        with open(path) as f:
+            data = {k: v for k, v in (yaml.safe_load(f) or {}).items()
+                    if k in defaults or k not in ("kind", "name", "small")}
+        cfg = merge(cfg, data, os.fspath(path), open_keys)
+    for where, over in layers:
+        cfg = merge(cfg, over(cfg) if callable(over) else over, where, open_keys)
+    for name, sc in (cfg["scenes"] or {}).items():
+        extra = set(sc or {}) - set(scene_keys)
+        if extra:
+            raise KeyError(f"scenes.{name}: unknown keys {sorted(extra)} (expected {sorted(scene_keys)})")
+    return cfg
+
+
 def read_linear(path) -> np.ndarray:
     """An image file as linear float32 ``(H, W, 3)``."""
     from ..io import read_image

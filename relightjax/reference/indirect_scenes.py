@@ -13,7 +13,7 @@ Registered in :data:`relightjax.reference.scenes.FAMILIES` beside the courtyard,
   round (the shadowed wall comes into the sun) and lower it.
 
 Nothing here is tuned to relightjax: the ambient of each lighting is the sky's irradiance on an
-unoccluded surface (SCENE_FORMAT), zero in a closed room.
+unoccluded surface (docs/formats.md), zero in a closed room.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Reference scene bundles rendered with Mitsuba 3 (optional dependency, imported lazily).
 
 A :class:`SceneDescription` (named parts with albedos, a look-at camera, the original lighting and
-named target lightings, all in ``SCENE_FORMAT.md`` units) is written as a scene bundle by
+named target lightings, all in docs/formats.md units) is written as a scene bundle by
 :func:`write_bundle`: ``scene.yaml``, ``scene.glb``, ``photo.exr``/``photo.png`` (path traced,
 with interreflections), ``targets/NAME.yaml`` with ``gt/NAME.exr`` (the ground truth of a
 relighting to that target) and, optionally, the oracle irradiances of an all-white copy of the
@@ -96,7 +96,7 @@ class LookAtCamera:
 
 @dataclasses.dataclass(frozen=True)
 class SceneDescription:
-    """Everything :func:`write_bundle` needs. Lightings are ``SCENE_FORMAT`` lighting dicts."""
+    """Everything :func:`write_bundle` needs. Lightings are docs/formats.md lighting dicts."""
 
     parts: list
     camera: LookAtCamera
@@ -106,13 +106,13 @@ class SceneDescription:
 
 
 def sun(direction, irradiance, angular_diameter_deg: float = 0.53) -> dict:
-    """A SCENE_FORMAT sun light dict (``direction`` from the scene toward the sun)."""
+    """A docs/formats.md sun light dict (``direction`` from the scene toward the sun)."""
     return {"type": "sun", "direction": list(direction), "irradiance": list(irradiance),
             "angular_diameter_deg": float(angular_diameter_deg)}
 
 
 def point(position, intensity) -> dict:
-    """A SCENE_FORMAT point light dict (radiant ``intensity``)."""
+    """A docs/formats.md point light dict (radiant ``intensity``)."""
     return {"type": "point", "position": list(position), "intensity": list(intensity)}
 
 
@@ -186,7 +186,7 @@ def _rgb(value, key) -> list:
 
 
 def _check_lighting(lighting: dict, name: str = "lighting") -> dict:
-    """Validate a SCENE_FORMAT lighting dict; returns it with plain Python floats."""
+    """Validate a docs/formats.md lighting dict; returns it with plain Python floats."""
     extra = set(lighting) - {"ambient", "lights"}
     if extra:
         raise SceneError(f"unknown keys {sorted(extra)} (expected ambient, lights)", key=name)

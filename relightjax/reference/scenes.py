@@ -95,7 +95,7 @@ def mean_albedo(parts) -> np.ndarray:
 def interreflection_ambient(parts, lamps) -> list:
     """Integrating-sphere estimate of the mean interreflected irradiance in a closed room:
     ``rho / (1 - rho) * Phi / A`` per channel, with ``Phi = sum 4 pi I`` over the point ``lamps``
-    (SCENE_FORMAT light dicts) and ``A`` the total surface of ``parts`` (one side)."""
+    (docs/formats.md light dicts) and ``A`` the total surface of ``parts`` (one side)."""
     rho = mean_albedo(parts)
     area = sum(float(p.mesh.area) for p in parts)
     flux = sum(4 * np.pi * np.asarray(l["intensity"], np.float64) for l in lamps)
@@ -262,7 +262,7 @@ def charuco_courtyard(width: int = 1024, height: int = 768, squares=(5, 4), squa
     two single ArUco markers on the back and left walls (ids after the board's).
 
     Returns ``(SceneDescription, markers)``: ``markers`` is the MARKERS.yaml mapping
-    (SCENE_FORMAT.md, "Camera calibration inputs") that declares where they are."""
+    (docs/formats.md, "Camera calibration inputs") that declares where they are."""
     import dataclasses
 
     import cv2

@@ -66,6 +66,11 @@ def _f(x, fmt="{:.2f}"):
     return "-" if x is None else fmt.format(x)
 
 
+def _rows(report: dict):
+    """``(scene, target, metrics)`` for every target of every scene of the report."""
+    return [(n, t, m) for n, r in report["scenes"].items() for t, m in r["targets"].items()]
+
+
 def markdown_tables(report: dict) -> str:
     """The generated part of ``docs/accuracy.md``: settings, the main table, the error budget."""
     L = []
@@ -132,37 +137,28 @@ def markdown_tables(report: dict) -> str:
                              f"({100 * reg['pixel_share'][k]:.0f}%)")
             gap = m["ours"]["psnr"] - m["oracle"]["psnr"]
             L.append(f"| {n} | {t} | {_f(nf.get('psnr'))} | {dws} | {gap:+.2f} dB | " + " | ".join(cells) + " |")
-    L.append("")
-    L.append("Signed relative error `sum(method - gt) / sum(gt)` (linear) by surface orientation, ours / "
-             "oracle / oracle_sky (pixel share in brackets; world +z is up in every scene).")
-    L.append("")
-    L.append("| scene | target | facing up | vertical | facing down |")
-    L.append("|---|---|---|---|---|")
-    for n, r in report["scenes"].items():
-        for t, m in r["targets"].items():
-            ob = m.get("orientation_bias")
-            if not ob:
-                continue
-            cells = []
-            for k in ("up", "vertical", "down"):
-                b = [ob[x][k]["bias"] for x in ("ours", "oracle", "oracle_sky")]
-                share = ob["ours"][k]["pixel_share"]
-                fmt = lambda x: "-" if x is None else ("undef." if abs(x) > 9.99 else f"{100 * x:+.0f}%")
-                cells.append("-" if b[0] is None else " / ".join(fmt(x) for x in b) + f" ({100 * share:.0f}%)")
-            L.append(f"| {n} | {t} | " + " | ".join(cells) + " |")
-    L.append("")
-    L.append("Signed relative error of ours by mesh part (parts seen by >= 1% of the geometry pixels; "
-             "pixel share in brackets).")
-    L.append("")
-    L.append("| scene | target | per part |")
-    L.append("|---|---|---|")
-    for n, r in report["scenes"].items():
-        for t, m in r["targets"].items():
-            pb = m.get("part_bias")
-            if pb:
-                L.append(f"| {n} | {t} | " + ", ".join(f"{k} {100 * v['bias']:+.0f}% ({100 * v['pixel_share']:.0f}%)"
-                                                       for k, v in pb.items()) + " |")
-    drows = [(n, t, m) for n, r in report["scenes"].items() for t, m in r["targets"].items() if m.get("diagnostics")]
+    L += ["", "Signed relative error `sum(method - gt) / sum(gt)` (linear) by surface orientation, ours / "
+          "oracle / oracle_sky (pixel share in brackets; world +z is up in every scene).", "",
+          "| scene | target | facing up | vertical | facing down |", "|---|---|---|---|---|"]
+    fmt = lambda x: "-" if x is None else ("undef." if abs(x) > 9.99 else f"{100 * x:+.0f}%")
+    for n, t, m in _rows(report):
+        ob = m.get("orientation_bias")
+        if not ob:
+            continue
+        cells = []
+        for k in ("up", "vertical", "down"):
+            b = [ob[x][k]["bias"] for x in ("ours", "oracle", "oracle_sky")]
+            share = ob["ours"][k]["pixel_share"]
+            cells.append("-" if b[0] is None else " / ".join(fmt(x) for x in b) + f" ({100 * share:.0f}%)")
+        L.append(f"| {n} | {t} | " + " | ".join(cells) + " |")
+    L += ["", "Signed relative error of ours by mesh part (parts seen by >= 1% of the geometry pixels; "
+          "pixel share in brackets).", "", "| scene | target | per part |", "|---|---|---|"]
+    for n, t, m in _rows(report):
+        pb = m.get("part_bias")
+        if pb:
+            L.append(f"| {n} | {t} | " + ", ".join(f"{k} {100 * v['bias']:+.0f}% ({100 * v['pixel_share']:.0f}%)"
+                                                   for k, v in pb.items()) + " |")
+    drows = [(n, t, m) for n, t, m in _rows(report) if m.get("diagnostics")]
     if drows:
         L.append("")
         L.append("What the ours - oracle gap is made of (PSNR, dB): `ours soft` bakes the target's sun with "
@@ -184,7 +180,7 @@ DEFAULT_DOC = """# Accuracy against an independent renderer (Mitsuba 3)
 Regenerate everything (bundles, `outputs/accuracy/accuracy.json`, the tables below and
 `docs/accuracy_errors.png`):
 
-    python experiments/accuracy.py                # settings: configs/accuracy.yaml
+    relightjax run configs/accuracy.yaml          # kind accuracy (paths relative to the config)
 
 {begin}
 {end}

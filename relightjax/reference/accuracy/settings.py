@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import copy
-import os
 
-import yaml
-
-from ..common import merge
+from ..common import load_settings, merge
 
 METHODS = ("ours", "oracle", "oracle_sky", "vertex", "photo")
 
@@ -40,16 +37,7 @@ RENDER_KEYS = ("resolution", "spp", "white_spp", "aux_spp", "max_depth", "seed",
 
 def load_config(path=None, overrides: dict | None = None) -> dict:
     """Defaults, then the YAML file ``path``, then ``overrides``; unknown keys are an error."""
-    cfg = copy.deepcopy(DEFAULTS)
-    if path is not None:
-        with open(path) as f:
-            cfg = merge(cfg, yaml.safe_load(f) or {}, os.fspath(path))
-    cfg = merge(cfg, overrides or {}, "overrides")
-    for name, sc in (cfg["scenes"] or {}).items():
-        extra = set(sc or {}) - SCENE_KEYS
-        if extra:
-            raise KeyError(f"scenes.{name}: unknown keys {sorted(extra)} (expected {sorted(SCENE_KEYS)})")
-    return cfg
+    return load_settings(DEFAULTS, path, [("overrides", overrides or {})], SCENE_KEYS)
 
 
 def scene_settings(cfg: dict, name: str) -> dict:

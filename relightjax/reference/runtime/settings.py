@@ -3,12 +3,7 @@ per-scene settings."""
 
 from __future__ import annotations
 
-import copy
-import os
-
-import yaml
-
-from ..common import merge
+from ..common import load_settings, merge
 
 BEGIN, END = "<!-- runtime-vs-error:begin -->", "<!-- runtime-vs-error:end -->"
 FAMILIES = ("bake_sun_samples", "per_vertex", "resolution", "ratio_upsampled", "frame_soft_sun",
@@ -53,18 +48,8 @@ def _merge(base: dict, over: dict, where: str) -> dict:
 
 def load_config(path=None, small: bool = False, overrides: dict | None = None) -> dict:
     """Defaults, the YAML file, its ``small`` block (with ``small``), then ``overrides``."""
-    cfg = copy.deepcopy(DEFAULTS)
-    if path is not None:
-        with open(path) as f:
-            cfg = _merge(cfg, yaml.safe_load(f) or {}, os.fspath(path))
-    if small:
-        cfg = _merge(cfg, cfg["small"] or {}, "small")
-    cfg = _merge(cfg, overrides or {}, "overrides")
-    for name, sc in (cfg["scenes"] or {}).items():
-        extra = set(sc or {}) - SCENE_KEYS
-        if extra:
-            raise KeyError(f"scenes.{name}: unknown keys {sorted(extra)} (expected {sorted(SCENE_KEYS)})")
-    return cfg
+    layers = ([("small", lambda cfg: cfg["small"] or {})] if small else []) + [("overrides", overrides or {})]
+    return load_settings(DEFAULTS, path, layers, SCENE_KEYS, OPEN_KEYS)
 
 
 def scene_settings(cfg: dict, name: str) -> dict:
