@@ -34,6 +34,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .bake import Bake, surface_from_gbuffer, to_internal_points
+from .errors import NumericalError
 from .geometry import Geometry
 from .irradiance import Surface, combine, point_term, sun_term
 from .lights import Lighting
@@ -42,6 +43,8 @@ from .transport import Transport, combine_indirect
 
 RELIABLE_REL = 1e-2
 DELTA_REL = 1e-3
+NON_FINITE_LIGHT = ("a light parameter is NaN or Inf (every ambient, direction, irradiance, angular diameter, "
+                    "position and intensity must be finite)")
 
 
 class Relighter(eqx.Module):
@@ -140,11 +143,25 @@ class Relighter(eqx.Module):
 
     def __call__(self, lighting: Lighting, return_aux: bool = False):
         """Relit image ``(H, W, 3)`` float32 linear; with ``return_aux`` also a dict with
-        ``irradiance (H, W, 3)`` (``I_r``), ``ratio (H, W, 3)`` and ``reliable (H, W)``."""
-        return _relight(self, lighting, return_aux)
+        ``irradiance (H, W, 3)`` (``I_r``), ``ratio (H, W, 3)`` and ``reliable (H, W)``.
+
+        A non-finite light parameter raises :class:`~relightjax.errors.NumericalError` (inside a
+        caller's own jit/vmap/grad, JAX's runtime error carries the same sentence)."""
+        try:
+            return _relight(self, lighting, return_aux)
+        except (RuntimeError, ValueError) as e:
+            # plain jax.jit reports the eqx.error_if of check_finite as an INTERNAL callback error
+            if NON_FINITE_LIGHT in str(e):
+                raise NumericalError(NON_FINITE_LIGHT) from None
+            raise
 
     def irradiance(self, lighting: Lighting) -> Float[Array, "3 N"]:
-        """``I_r`` at every pixel, ``(3, N)``, reusing the cached terms of unchanged lights."""
+        """``I_r`` at every pixel, ``(3, N)``, reusing the cached terms of unchanged lights.
+
+        A non-finite light parameter (NaN or Inf in any field of ``lighting``) is an error
+        (``eqx.error_if``: an ``EquinoxRuntimeError`` when the frame runs), whatever the original
+        lighting: it neither reaches the image as NaN nor silently contributes nothing."""
+        lighting = check_finite(lighting)
         s = self.surf
 
         N = s.size
@@ -153,8 +170,9 @@ class Relighter(eqx.Module):
         # every new light's term comes out of a lax.cond: XLA:CPU never fuses a cond's result
         # into its consumer, while a plain term was fused into the (H, W, 3) output and its whole
         # shadow loop recomputed per colour channel (a new point light's frame took 6x its
-        # shadow test; optimization_barrier is dropped before fusion on the CPU). The predicate
-        # is real: a light with non-finite parameters contributes nothing.
+        # shadow test; optimization_barrier is dropped before fusion on the CPU). Where no
+        # original light can match, the predicate (finite parameters) is always true once
+        # check_finite has passed: the cond is there for the fusion, not as a second rule.
         def sun(d, a):
             if self.sun_direction_o.shape[0] == 0:
                 return jax.lax.cond(jnp.all(jnp.isfinite(d)), lambda: sun_term(s, d, self.geom), zero)
@@ -223,6 +241,16 @@ class Relighter(eqx.Module):
         if lighting.num_suns + lighting.num_points == 0:
             return E
         return E + jax.lax.cond(any_new, lambda: tr.indirect(new), lambda: jnp.zeros((3, self.surf.size), jnp.float32))
+
+
+def check_finite(lighting: Lighting) -> Lighting:
+    """``lighting`` with an ``eqx.error_if`` on its parameters: a NaN or Inf anywhere raises
+    when the computation runs (jit, vmap and grad keep working); use the returned lighting."""
+    leaves = jax.tree.leaves(lighting)
+    bad = jnp.zeros((), bool)
+    for x in leaves:
+        bad = bad | ~jnp.all(jnp.isfinite(x))
+    return eqx.error_if(lighting, bad, NON_FINITE_LIGHT)
 
 
 # plain jax.jit (the Relighter and Lighting are pytrees with their static parts marked): with

@@ -189,3 +189,28 @@ def test_per_vertex_variant_converges_to_per_pixel(world):
     # the original lighting is reproduced at the vertices: the interpolated ratio is 1 everywhere
     vr = build_vertex_relighter(photo, gb, geom, cam, LO, opts, max_level=4)
     np.testing.assert_allclose(np.asarray(vr(LO))[valid], photo[valid], rtol=1e-5)
+
+
+@pytest.mark.parametrize("original", ["with a sun", "ambient only"])
+@pytest.mark.parametrize("field", ["sun_direction", "sun_irradiance", "ambient", "point_position"])
+@pytest.mark.parametrize("value", [np.nan, np.inf])
+def test_non_finite_light_parameter_is_an_error_whatever_the_original(world, original, field, value):
+    # one rule through the Python API: before, a NaN sun direction reached the image as NaN when
+    # the original lighting had a sun and contributed nothing when it had none
+    import equinox as eqx
+
+    from relightjax.errors import NumericalError
+
+    lo = LO if original == "with a sun" else Lighting.create(ambient=[0.9, 0.9, 0.9])
+    r, _, _ = make(world, lighting=lo, opts=BakeOptions(sun_samples=1))
+    good = Lighting.create(ambient=[0.3, 0.3, 0.3], suns=[([-0.7, 0.3, 0.6], [2.0, 2.0, 1.5])],
+                           points=[([0.0, -1.5, 1.0], [3.0, 3.0, 3.0])])
+    assert np.all(np.isfinite(np.asarray(r(good))))
+    x = np.array(getattr(good, field))
+    x.reshape(-1)[0] = value
+    bad = eqx.tree_at(lambda lt: getattr(lt, field), good, jnp.asarray(x, jnp.float32))
+    with pytest.raises(NumericalError, match="NaN or Inf"):
+        jax.block_until_ready(r(bad))
+    if field == "sun_direction" and value != value:  # and inside a caller's own jit (once is enough)
+        with pytest.raises(Exception, match="NaN or Inf"):
+            jax.block_until_ready(jax.jit(lambda lt: r.irradiance(lt))(bad))
