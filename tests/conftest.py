@@ -5,6 +5,9 @@ import sys
 sys.path.insert(0, os.path.dirname(__file__))
 
 import pytest
+from ci_reference import pytest_make_collect_report, pytest_runtest_makereport  # noqa: F401 - hooks
+
+pytest_plugins = ["pytester"]
 
 
 def pytest_addoption(parser):

@@ -152,3 +152,28 @@ def test_texture_orientation():
     bottom = hit & (pos[..., 1] < -0.3) & (pos[..., 1] > -1.7)
     np.testing.assert_allclose(img[top].mean() * np.pi, 0.9, rtol=0.05)
     np.testing.assert_allclose(img[bottom].mean() * np.pi, 0.2, rtol=0.05)
+
+
+@pytest.mark.parametrize("ci,expect", [("true", "failed"), ("", "skipped")])
+def test_missing_mitsuba_fails_in_ci_and_skips_elsewhere(pytester, monkeypatch, ci, expect):
+    # tests/ci_reference.py: a module that cannot import Mitsuba is a failure when CI=true
+    monkeypatch.setenv("CI", ci)
+    pytester.makepyfile(test_needs_renderer="""
+        import pytest
+        mi = pytest.importorskip("mitsuba_not_installed_here")
+
+        def test_render():
+            pass
+    """, test_inside="""
+        import pytest
+
+        def test_render():
+            pytest.importorskip("mitsuba_not_installed_here")
+    """)
+    r = pytester.runpytest("-p", "ci_reference", "-q", "-p", "no:cacheprovider", "--continue-on-collection-errors",
+                           "-W", "ignore::pytest.PytestAssertRewriteWarning")
+    if expect == "failed":
+        r.assert_outcomes(failed=1, errors=1)
+        r.stdout.fnmatch_lines(["*CI=true and Mitsuba is missing*"])
+    else:
+        r.assert_outcomes(skipped=2)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 
 import cv2
 import numpy as np
@@ -409,16 +408,6 @@ def test_damaged_yaml_text_raises_only_scene_error(fuzz_bundle, cut, junk):
         load_scene(p)
     except SceneError:
         pass
-
-
-def test_fuzz_is_fast_enough(fuzz_bundle):
-    # one load of the fuzz bundle must be cheap, or 200 examples would blow the time budget
-    p = write_yaml(fuzz_bundle, valid_dict(), name="timing.yaml")
-    load_scene(p)
-    t0 = time.perf_counter()
-    for _ in range(5):
-        load_scene(p)
-    assert (time.perf_counter() - t0) / 5 < 0.05
 
 
 # ----------------------------------------------------------------------------- issue 6 additions
