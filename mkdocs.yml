@@ -18,6 +18,11 @@ validation:
   anchors: warn
 plugins:
   - search
+  # the notebooks in docs/notebooks as rendered pages with their stored outputs (the test suite
+  # executes them: tests/test_notebooks.py), not raw .ipynb downloads
+  - mkdocs-jupyter:
+      execute: false
+      include_source: true
   - mkdocstrings:
       default_handler: python
       handlers:
@@ -49,3 +54,7 @@ nav:
   - Interactive viewer: viewer.md
   - Stability: stability.md
   - API reference: api.md
+  - Notebooks:
+      - Relight walkthrough: notebooks/relight_walkthrough.ipynb
+      - Calibrate a photo: notebooks/calibrate_photo.ipynb
+      - Crude vs fitted: notebooks/crude_vs_fitted.ipynb

@@ -1,6 +1,6 @@
 """The calibrated camera: OpenCV pinhole with optional distortion.
 
-Conventions (SCENE_FORMAT.md): camera frame x right, y down, z forward; pixel centres at
+Conventions (docs/formats.md): camera frame x right, y down, z forward; pixel centres at
 integer coordinates, row 0 on top; ``x_cam = R @ x_world + t`` (what ``cv2.solvePnP`` returns).
 Distortion follows OpenCV's model with 4, 5, 8, 12 or 14 coefficients
 ``(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, tx, ty]]]])``; the tilt terms ``tx, ty``

@@ -1,6 +1,6 @@
 """Image input/output in linear RGB, and atomic file writes.
 
-Every computation in ``relightjax`` is in linear (scene-referred) RGB (SCENE_FORMAT.md):
+Every computation in ``relightjax`` is in linear (scene-referred) RGB (docs/formats.md):
 
 - :func:`read_image` returns ``(H, W, 3) float32`` linear RGB. EXR/HDR (and any file stored as
   float/half, e.g. a float TIFF) are taken as linear; 8/16-bit PNG, JPEG, TIFF, ... are decoded

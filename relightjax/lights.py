@@ -2,7 +2,7 @@
 
 A :class:`Lighting` holds every light of one kind on its own leading array axis (structure of
 arrays), so a whole relight is differentiable with respect to every light parameter and can be
-``jax.vmap``-ed over frames. Units follow ``SCENE_FORMAT.md``: a white Lambertian surface under
+``jax.vmap``-ed over frames. Units follow docs/formats.md: a white Lambertian surface under
 irradiance ``E`` shows pixel value ``E / pi``.
 
 - ambient: the paper's constant ``I_a`` (irradiance on an unoccluded surface from the sky);
@@ -81,7 +81,7 @@ class Lighting(eqx.Module):
         return int(self.point_position.shape[0])
 
     def to_dict(self) -> dict:
-        """The ``lighting`` block of SCENE_FORMAT.md (suns first, then point lights)."""
+        """The ``lighting`` block of docs/formats.md (suns first, then point lights)."""
         lights = []
         for d, e, a in zip(np.asarray(self.sun_direction), np.asarray(self.sun_irradiance),
                            np.asarray(self.sun_angular_diameter_deg)):

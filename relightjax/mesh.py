@@ -2,14 +2,15 @@
 
 A :class:`Mesh` is one flat triangle soup in world coordinates: every scene-graph transform is
 baked in, and every triangle knows which named part it came from (``face_part``). Parts are what
-``calibration.parts`` in a scene file refers to (SCENE_FORMAT.md):
+``calibration.parts`` in a scene file refers to (docs/formats.md):
 
 - GLB/glTF: one part per glTF geometry, named as trimesh names it (the glTF mesh name; meshes
   with several primitives become ``name``, ``name_1``, ...). A geometry instanced by several
   nodes is one part holding all its instances. Node transforms are baked (trimesh #1440: reading
   ``scene.geometry`` alone loses them).
-- OBJ: parsed here, because trimesh loses ``o``/``g`` names (NOTES.md). A face belongs to the
-  most recent ``o`` or ``g`` name; faces before any name go to part ``'default'``.
+- OBJ: parsed here, because trimesh loses ``o``/``g`` names (its ``load_scene`` returns one
+  geometry named after the first object). A face belongs to the most recent ``o`` or ``g``
+  name; faces before any name go to part ``'default'``.
 - OFF and STL are parsed here (trimesh silently drops the faces of a truncated file); PLY goes
   through trimesh with the element counts of its header checked. These have one part named
   after the file stem.

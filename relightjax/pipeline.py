@@ -1,6 +1,6 @@
 """The pipeline as a few composable calls: scene -> geometry -> G-buffer -> bake -> Relighter.
 
-Each call is one stage of DESIGN.md's data flow; :func:`prepare` chains them for a loaded
+Each call is one stage of the data flow in docs/method.md; :func:`prepare` chains them for a loaded
 :class:`~relightjax.scene.Scene` (what the CLI and the demo use).
 """
 

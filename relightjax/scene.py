@@ -1,4 +1,4 @@
-"""Scene bundles and lighting files (SCENE_FORMAT.md), validated strictly.
+"""Scene bundles and lighting files (docs/formats.md), validated strictly.
 
 :func:`load_scene` reads a ``scene.yaml`` (or a bundle folder holding one) into a :class:`Scene`;
 :func:`load_lighting` / :func:`save_lighting` read and write a lighting file (the ``lighting``

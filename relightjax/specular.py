@@ -8,7 +8,7 @@ the new lighting; a part the user marks as glossy then gets a specular term on t
 
 with the normalised Blinn-Phong lobe ``f_s = k_s (m + 8) / (8 pi) max(0, n.h)^m`` (``h`` the
 half vector of the light and view directions ``v``, ``k_s`` the RGB specular colour, ``m``
-the shininess). The ``1/pi`` normalisation matches SCENE_FORMAT.md's units (a white
+the shininess). The ``1/pi`` normalisation matches docs/formats.md's units (a white
 Lambertian surface under irradiance ``E`` shows ``E / pi``), so ``k_s`` is a reflectance: a
 lobe never reflects more than about ``k_s`` of the incoming energy. A ``roughness`` ``r`` in
 (0, 1] is converted with the usual Beckmann/Blinn-Phong match ``m = 2 / r^4 - 2``.

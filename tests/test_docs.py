@@ -44,7 +44,7 @@ def test_strict_build_renders_every_page(site):
     with open(os.path.join(ROOT, "mkdocs.yml")) as f:
         nav = list(_nav_files(yaml.safe_load(f)["nav"]))
     for page in nav:
-        html = "index.html" if page == "index.md" else os.path.join(page[:-3], "index.html")
+        html = "index.html" if page == "index.md" else os.path.join(os.path.splitext(page)[0], "index.html")
         assert os.path.getsize(site / html) > 0, page
 
 
@@ -56,3 +56,26 @@ def test_api_page_has_the_docstrings(site):
     text = re.sub(r"<[^>]+>", "", html)
     # rasterize's and GBuffer's docstrings, not just their names
     assert "Rasterise" in text and "tri_id" in text and "-1 where no geometry is seen" in text
+
+
+def test_notebooks_are_rendered_pages_with_their_outputs(site):
+    # the notebooks appear in the site as pages (mkdocs-jupyter), not as raw .ipynb downloads
+    import json
+
+    with open(os.path.join(ROOT, "mkdocs.yml")) as f:
+        nav = set(_nav_files(yaml.safe_load(f)["nav"]))
+    folder = os.path.join(ROOT, "docs", "notebooks")
+    books = sorted(n for n in os.listdir(folder) if n.endswith(".ipynb"))
+    assert books and {f"notebooks/{n}" for n in books} <= nav
+    for name in books:
+        html = (site / "notebooks" / name[:-6] / "index.html").read_text(encoding="utf-8")
+        with open(os.path.join(folder, name), encoding="utf-8") as f:
+            nb = json.load(f)
+        code = next("".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code" and "".join(c["source"]).strip())
+        first = next(ln for ln in code.splitlines() if len(ln.strip()) > 8).strip()
+        text = re.sub(r"<[^>]+>", "", html)
+        import html as _html
+
+        assert _html.unescape(first) in _html.unescape(text), (name, first)
+        if any(o.get("data", {}).get("image/png") for c in nb["cells"] for o in c.get("outputs", [])):
+            assert "data:image/png" in html, name  # the stored figures are on the page

@@ -1,7 +1,7 @@
 """Photo + mesh + markers (or clicked points) -> a scene bundle: :func:`calibrate_photo` and
 :func:`write_outputs` (what ``relightjax calibrate`` runs).
 
-The written ``scene.yaml`` keeps to SCENE_FORMAT.md: ``mesh`` and ``image`` relative to it,
+The written ``scene.yaml`` keeps to docs/formats.md: ``mesh`` and ``image`` relative to it,
 ``camera`` (``dist`` only when the intrinsics have distortion), ``lighting`` only when one is
 given, ``calibration`` only when card parts are named. Beside it go the JSON report and the
 overlay PNG (:mod:`relightjax.capture.report`). All three are written all or nothing.

@@ -1,4 +1,4 @@
-"""The calibration input files of ``relightjax calibrate`` (SCENE_FORMAT.md, "Camera calibration
+"""The calibration input files of ``relightjax calibrate`` (docs/formats.md, "Camera calibration
 inputs"), validated like a scene file: MARKERS.yaml, POINTS.yaml / POINTS.csv, INTRINSICS.yaml.
 
 Every problem is one :class:`~relightjax.errors.SceneError` sentence naming the file, the dotted
@@ -22,7 +22,7 @@ from ..scene import _Ctx, _desc, _load_yaml
 __all__ = ["MarkerSpec", "BoardSpec", "MarkersFile", "PointsFile", "Intrinsics",
            "load_markers", "load_points", "load_intrinsics", "aruco_dictionaries", "MIN_POINTS"]
 
-MIN_POINTS = 6  # clicked correspondences (SCENE_FORMAT: "at least 6")
+MIN_POINTS = 6  # clicked correspondences (docs/formats.md: "at least 6")
 _MARKERS_KEYS = ("dictionary", "markers", "boards")
 _MARKER_KEYS = ("id", "corners")
 _BOARD_KEYS = ("type", "squares", "square_length", "marker_length", "to_world")

@@ -1,4 +1,4 @@
-"""Light estimation (DESIGN.md's ``estimate/``): a facade that only re-exports.
+"""Light estimation (docs/method.md's modules): a facade that only re-exports.
 
 - the card fit (:mod:`relightjax.calibrate`: card data, crude, optimistix fit) and its robust
   wrapper :func:`fit_card` (faces no lighting explains excluded, honest uncertainty);

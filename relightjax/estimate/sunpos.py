@@ -1,7 +1,7 @@
 """The sun's direction from time and place (NREL SPA through pvlib) and from a photo's EXIF.
 
 :func:`sun_direction` turns a UTC time, a latitude/longitude and the world's ``north`` and ``up``
-vectors into the SCENE_FORMAT sun ``direction`` (world space, from the scene toward the sun) with
+vectors into the docs/formats.md sun ``direction`` (world space, from the scene toward the sun) with
 ``pvlib.solarposition.get_solarposition(..., method='nrel_numpy')`` (Reda & Andreas' Solar
 Position Algorithm, about 0.0003 degrees). The apparent (refraction-corrected) elevation is used:
 it is where the camera saw the sun. Azimuth is clockwise from north, so with ``east = north x
