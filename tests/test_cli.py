@@ -325,3 +325,24 @@ def test_relight_original_crude_prints_and_saves_the_estimate(tmp_path, capsys):
     assert lo.num_suns == 1
     # what it printed is what it saved (rounded to 4 digits in both)
     assert f"original lighting (crude): {_describe_lighting(lo)}" in out, out
+
+
+def test_progress_only_on_a_terminal(capsys, monkeypatch):
+    # a log or a pipe gets no progress (and so no carriage returns); a terminal, or
+    # RELIGHTJAX_PROGRESS=1, gets the step's line
+    from relightjax import progress
+
+    monkeypatch.delenv("RELIGHTJAX_PROGRESS", raising=False)
+    with progress.step("baking"):
+        pass
+    with progress.Progress("targets", 2) as bar:
+        bar.update(1)
+        bar.update(2)
+    assert capsys.readouterr().err == ""
+    monkeypatch.setenv("RELIGHTJAX_PROGRESS", "1")
+    with progress.step("baking"):
+        pass
+    with progress.Progress("targets", 2) as bar:
+        bar.update(2)
+    err = capsys.readouterr().err
+    assert "baking" in err and "2/2" in err
