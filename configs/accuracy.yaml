@@ -65,6 +65,6 @@ small:   # relightjax run --small: 40x30, 4 spp, scalar_rgb (no LLVM), the court
   markdown: null
   figure: null
   bake: {sun_samples: 4, sky_samples: 0, seed: 0}
-  vertex: {enabled: true, min_level: 2, max_level: 3, tol: 0.05, sun_samples: null}
+  vertex: {enabled: false}   # the per-vertex build costs more than the rest here
   scenes:
     courtyard: {}

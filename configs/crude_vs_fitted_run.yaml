@@ -10,4 +10,6 @@ targets:
 - bundle:point_light
 - bundle:sunset
 metrics: true
-small: {resolution_scale: 0.25, bake: {sun_samples: 2}, targets: [bundle:sun_moved]}   # relightjax run --small
+# --small: the crude estimate (a fit costs minutes on a loaded machine; tests/test_presets.py runs it)
+small: {original: crude, resolution_scale: 0.25, bake: {sun_samples: 2}, interreflection: "off",
+        targets: [bundle:sun_moved]}

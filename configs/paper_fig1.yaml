@@ -6,4 +6,4 @@ bake: {sun_samples: 64, sky_samples: 0, seed: 0}
 targets:
 - bundle:sun_moved        # the bundle's targets/sun_moved.yaml; PSNR against gt/sun_moved.exr
 metrics: true
-small: {resolution_scale: 0.1, bake: {sun_samples: 2}}   # relightjax run --small (tests/test_runner.py)
+small: {resolution_scale: 0.1, bake: {sun_samples: 2}, interreflection: "off"}   # relightjax run --small (tests/test_runner.py)

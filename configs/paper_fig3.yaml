@@ -7,4 +7,4 @@ targets:
 - bundle:sun_moved
 figures: [fig3]           # fig3_sun_moved.png panel plus irradiance_o/_r and ratio EXRs
 metrics: true
-small: {resolution_scale: 0.1, bake: {sun_samples: 2}}   # relightjax run --small (tests/test_runner.py)
+small: {resolution_scale: 0.1, bake: {sun_samples: 2}, interreflection: "off"}   # relightjax run --small (tests/test_runner.py)

@@ -7,4 +7,4 @@ targets:
 - bundle:point_light      # ambient [0.05, 0.05, 0.06] + a point light above the middle
 figures: [fig3]
 metrics: true
-small: {resolution_scale: 0.1, bake: {sun_samples: 2}}   # relightjax run --small (tests/test_runner.py)
+small: {resolution_scale: 0.1, bake: {sun_samples: 2}, interreflection: "off"}   # relightjax run --small (tests/test_runner.py)

@@ -17,4 +17,4 @@ targets:
 specular:
   speaker: {color: [0.35, 0.35, 0.35], shininess: 30}
 metrics: true
-small: {resolution_scale: 0.1, bake: {sun_samples: 2}}   # relightjax run --small (tests/test_runner.py)
+small: {resolution_scale: 0.1, bake: {sun_samples: 2}, interreflection: "off"}   # relightjax run --small (tests/test_runner.py)

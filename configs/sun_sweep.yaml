@@ -17,4 +17,5 @@ metrics: false
 small:   # relightjax run --small (tests/test_runner.py): 3 frames at a tenth of the size
   resolution_scale: 0.1
   bake: {sun_samples: 2}
+  interreflection: "off"    # the auto probe costs ~14 s of CPU even at this size (27 s -> 42 s)
   sweep: {type: sun_azimuth, steps: 3, elevation_deg: 35, irradiance: [3.0, 2.9, 2.7], ambient: [0.6, 0.7, 0.9]}

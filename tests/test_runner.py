@@ -1,5 +1,6 @@
 """Every config in configs/ runs through ``relightjax run CONFIG --small`` (its ``small`` block: a
-tenth of the size for the relight configs, 40x30 Mitsuba ``scalar_rgb`` renders at 4 spp for the
+tenth of the size for the relight configs, with interreflection off (its ``auto`` probe costs
+~14 s of CPU even at 64x48: paper_fig1 --small took 41.7 s of CPU with it, 27.4 s without), 40x30 Mitsuba ``scalar_rgb`` renders at 4 spp for the
 reference kinds) and writes what it promises: the resolved config (which resolves to itself), the
 images, figures, videos, JSON and Markdown of its kind, with numbers that say the physics held
 (relighting beats the unrelit photo against the ground truth; estimates near the true light).
@@ -98,9 +99,10 @@ def _check_accuracy(run, cfg):
     assert set(sc["targets"]) == {"sun_moved", "sun_low", "overcast"}
     for t, m in sc["targets"].items():
         # relit beats the unrelit photo against Mitsuba's render of the target (measured at this
-        # size: ours 20.5-24.3 dB, photo 12.6-18.6 dB)
+        # size: ours 22.10 / 25.74 / 23.39 dB, oracle 22.59 / 26.71 / 23.52 dB, photo 12.99 / 14.63 /
+        # 18.69 dB for sun_moved / sun_low / overcast)
         assert m["ours"]["psnr"] > m["photo"]["psnr"] + 2.0, (t, m["ours"], m["photo"])
-        assert m["vertex"]["psnr"] > m["photo"]["psnr"], t
+        assert m["oracle"]["psnr"] > m["photo"]["psnr"] + 2.0, (t, m["oracle"], m["photo"])
     assert _size(os.path.join(run, "accuracy_errors.png")) > 10_000
     md = open(os.path.join(run, "accuracy.md")).read()
     assert md.count("| courtyard | ") >= 3 * 3  # main table, error budget, orientation bias

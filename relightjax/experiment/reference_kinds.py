@@ -32,11 +32,16 @@ _DOC_KEYS = ("json", "markdown", "figure")
 def _reference(module: str):
     import importlib
 
-    try:
-        return importlib.import_module(f"relightjax.reference.{module}")
-    except ImportError as exc:  # pragma: no cover - the extra's own imports
-        raise SceneError(f"this experiment needs the optional 'reference' extra ({exc}); "
-                         "install it with pip install 'relightjax[reference]'") from None
+    return importlib.import_module(f"relightjax.reference.{module}")
+
+
+def _need_mitsuba(kind: str) -> None:
+    """Refuse before anything is written when the renderer of the bundles is missing."""
+    import importlib.util
+
+    if importlib.util.find_spec("mitsuba") is None:
+        raise SceneError(f"the {kind} experiment renders its bundles with Mitsuba 3, which is not installed "
+                         "(pip install 'relightjax[reference]')")
 
 
 def _log():
@@ -96,19 +101,19 @@ def _check_scenes(ctx: Context, scenes, scene_keys, sub_defaults: dict) -> dict:
 _ACC_EXTRA = {"only": None, "force": False, "override_vertex": None, "override_diagnostics": None}
 
 
-def _resolve_accuracy(raw: dict, path: str, kind: str = "accuracy", extra=None, open_keys=("scenes",)) -> dict:
+def _resolve_accuracy(raw: dict, path: str, kind: str = "accuracy", extra=None, drop=()) -> dict:
     acc = _reference("accuracy")
     ctx, base = Context(path), os.path.dirname(os.path.abspath(path))
     d = ctx.mapping(raw, "")
     extra = dict(_ACC_EXTRA) if extra is None else extra
-    out = _common(ctx, d, path, kind, acc.DEFAULTS, extra, open_keys)
+    out = _common(ctx, d, path, kind, {k: v for k, v in acc.DEFAULTS.items() if k not in drop}, extra)
     _check_scenes(ctx, d.get("scenes"), acc.SCENE_KEYS,
                   {k: acc.DEFAULTS[k] for k in ("bake", "vertex", "diagnostics")})
     lib = {k: v for k, v in d.items() if k in acc.DEFAULTS and k not in ("out_dir",) + _DOC_KEYS}
     cfg = acc.load_config(None, lib)
     for k in ("out_dir",) + _DOC_KEYS:
         cfg[k] = _abs(ctx, d, k, base)
-    out.update(cfg)
+    out.update({k: v for k, v in cfg.items() if k not in drop})
     out["only"] = _only(ctx, d, cfg["scenes"])
     for k in ("force", "override_vertex", "override_diagnostics"):
         if k in extra:
@@ -124,6 +129,7 @@ def _lib_config(cfg: dict, defaults: dict, run_dir: str) -> dict:
 
 def _run_accuracy(cfg: dict, path: str, open_run) -> None:
     acc = _reference("accuracy")
+    _need_mitsuba("accuracy")
     run_dir, log = open_run(), _log()
     lib = _lib_config(cfg, acc.DEFAULTS, run_dir)
     for name in list(lib["scenes"]):
@@ -158,7 +164,7 @@ def _resolve_interreflection(raw: dict, path: str) -> dict:
     ctx = Context(path)
     d = dict(ctx.mapping(raw, ""))
     transport = d.pop("transport", None)
-    out = _resolve_accuracy(d, path, "interreflection", {"only": None, "force": False})
+    out = _resolve_accuracy(d, path, "interreflection", {"only": None, "force": False}, drop=("figure",))
     t = {} if transport is None else ctx.mapping(transport, "transport")
     if t:
         import dataclasses
@@ -173,6 +179,7 @@ def _resolve_interreflection(raw: dict, path: str) -> dict:
 
 def _run_interreflection(cfg: dict, path: str, open_run) -> None:
     acc, ev = _reference("accuracy"), _reference("indirect_eval")
+    _need_mitsuba("interreflection")
     run_dir, log = open_run(), _log()
     lib = _lib_config(cfg, acc.DEFAULTS, run_dir)
     lib["transport"] = cfg["transport"]
@@ -210,6 +217,7 @@ def _resolve_runtime(raw: dict, path: str) -> dict:
 
 def _run_runtime(cfg: dict, path: str, open_run) -> None:
     rve = _reference("runtime")
+    _need_mitsuba("runtime_vs_error")
     run_dir, log = open_run(), _log()
     lib = {k: copy.deepcopy(v) for k, v in cfg.items() if k not in ("kind", "name", "only")}
     lib["out_dir"] = cfg["out_dir"] or run_dir
@@ -297,6 +305,8 @@ def _resolve_cvf(raw: dict, path: str) -> dict:
 
 def _run_cvf(cfg: dict, path: str, open_run) -> None:
     cvf = _reference("crude_vs_fitted")
+    if cfg["variants"]:
+        _need_mitsuba("crude_vs_fitted (its variants)")
     run_dir, log = open_run(), _log()
     kw = {k: cfg[k] for k in ("seed", "sun_samples", "margin", "face_margin")}
     rows, t0 = [], time.perf_counter()

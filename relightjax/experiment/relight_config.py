@@ -77,8 +77,9 @@ def resolve(raw: dict, path) -> dict:
 
     out["original"] = "given" if d.get("original") is None else \
         ctx.choice(d["original"], "original", ("given", "fit", "crude"))
-    out["interreflection"] = "auto" if d.get("interreflection") is None else \
-        ctx.choice(d["interreflection"], "interreflection", ("auto", "on", "off"))
+    ir = d.get("interreflection")
+    ir = {False: "off", True: "on"}.get(ir, ir) if isinstance(ir, bool) else ir  # YAML 1.1 reads off/on as booleans
+    out["interreflection"] = "auto" if ir is None else ctx.choice(ir, "interreflection", ("auto", "on", "off"))
 
     b = {} if d.get("bake") is None else ctx.mapping(d["bake"], "bake")
     ctx.keys(b, _BAKE_KEYS, (), "bake")
