@@ -1,6 +1,7 @@
 """Seconds a user waits at the command line for `relightjax --help` and for an input error, next to
 what the same interpreter takes to import the heavy stack the CLI used to import first (JAX,
-colour-science, trimesh, OpenImageIO through relightjax.pipeline and the viewer), in the same run.
+colour-science, trimesh, OpenImageIO through relightjax.pipeline and the viewer) and to start a
+bare interpreter, in the same run.
 
     python benchmarks/cli_startup.py [--repeat 5]
 
@@ -46,6 +47,8 @@ def main() -> int:
             out["median_s"][name] = statistics.median(ts)
         ts = [_wall([sys.executable, "-c", PEER], tmp) for _ in range(args.repeat)]
         out["median_s"]["peer_heavy_imports"] = statistics.median(ts)
+        ts = [_wall([sys.executable, "-c", "pass"], tmp) for _ in range(args.repeat)]
+        out["median_s"]["peer_bare_python"] = statistics.median(ts)  # the floor: interpreter start-up
     out["load_average_after"] = os.getloadavg()
     print(json.dumps(out, indent=2))
     return 0

@@ -79,10 +79,13 @@ def _check_output_yaml(path: str, flag: str) -> str:
 def _check_yaml_input(path: str, folder_holds: str | None = None) -> None:
     """Read a YAML input once before the heavy imports, so a missing file or a syntax error is
     reported at once (the same sentence the loaders give; they read the file again)."""
-    from .config import load_yaml
-
     if folder_holds and os.path.isdir(path):
         path = os.path.join(path, folder_holds)
+    # the commonest input error answered without even numpy (config imports it)
+    if not os.path.exists(path):
+        raise SceneError("file not found", path=path)
+    from .config import load_yaml
+
     load_yaml(path)
 
 
