@@ -11,6 +11,7 @@ from importlib import resources
 import jax
 import numpy as np
 
+from . import progress
 from .bake import BakeOptions
 from .errors import SceneError
 from .figures import ratio_figure
@@ -42,8 +43,9 @@ def run_demo(outdir: str, options: BakeOptions = BakeOptions(), frames: int = 20
     os.makedirs(outdir, exist_ok=True)
     scene = load_scene(scene_path)
     t0 = time.perf_counter()
-    prep = prepare(scene, options=options, interreflection=interreflection)
-    jax.block_until_ready(prep.relighter.albedo)
+    with progress.step("preparing the bundled scene (rasterise, bake I_o)"):  # shown on a terminal only
+        prep = prepare(scene, options=options, interreflection=interreflection)
+        jax.block_until_ready(prep.relighter.albedo)
     bake_s = time.perf_counter() - t0
     H, W = prep.gbuffer.shape
     ir = prep.interreflection
