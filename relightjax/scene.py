@@ -35,7 +35,7 @@ from .io import atomic_path, image_orientation, read_image, read_mask
 from .lights import Lighting
 from .mesh import Mesh, load_mesh
 
-__all__ = ["Calibration", "Scene", "load_scene", "load_lighting", "parse_lighting", "save_lighting",
+__all__ = ["Calibration", "Scene", "load_scene", "load_lighting", "parse_lighting", "parse_camera", "save_lighting",
            "lighting_to_yaml_dict"]
 
 _TOP_KEYS = ("mesh", "image", "image_colorspace", "camera", "lighting", "calibration", "reflectance", "capture")
@@ -149,6 +149,12 @@ def lighting_to_yaml_dict(lighting: Lighting) -> dict:
                                   [_f32(x) for x in v] if isinstance(v, list) else _f32(v))
                               for k, v in item.items()})
     return out
+
+
+def parse_camera(data, path) -> Camera:
+    """A scene file's ``camera`` block (a dict) as :class:`~relightjax.camera.Camera`, checked as
+    :func:`load_scene` checks it (:class:`~relightjax.errors.SceneError` naming ``path`` and the key)."""
+    return _parse_camera(_Ctx(os.fspath(path)), data)
 
 
 def load_lighting(path) -> Lighting:

@@ -222,9 +222,9 @@ def write_outputs(result: CalibrationResult, scene_path, report_path=None, overl
     each target, renamed only when every one has been written; a failure removes them)."""
     import cv2
 
-    from ..scene import _Ctx, _parse_camera
+    from ..scene import parse_camera
 
-    _parse_camera(_Ctx(os.fspath(scene_path)), result.scene["camera"])  # never write what load_scene rejects
+    parse_camera(result.scene["camera"], scene_path)  # never write what load_scene rejects
     jobs = [(scene_path, lambda p: _write_text(p, yaml.safe_dump(result.scene, sort_keys=False,
                                                                    default_flow_style=None)))]
     if report_path is not None:

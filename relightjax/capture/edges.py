@@ -34,7 +34,7 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["edge_table", "visible_edge_samples", "refine_on_edges", "accept", "EdgeRefinement", "RASTER_PIXELS"]
+__all__ = ["edge_table", "visible_edge_samples", "refine_on_edges", "accept", "EdgeRefinement", "RASTER_PIXELS", "project_points"]
 
 RASTER_PIXELS = 0.5e6  # the visibility's depth buffer: about 820x610 whatever the photo's size
 
@@ -110,7 +110,9 @@ def _depth_buffer(mesh, camera, raster_pixels: float, geom=None):
     return np.asarray(gb.depth, np.float64), cam_s, geom
 
 
-def _project(P, camera):
+def project_points(P, camera):
+    """World points ``(N, 3)`` -> pixels ``(N, 2)`` float64 through ``cv2.projectPoints`` (the camera's
+    distortion included): the oracle the overlay and the edge refinement share."""
     import cv2
 
     d = camera.dist if camera.has_distortion else None
@@ -155,7 +157,7 @@ def visible_edge_samples(mesh, camera, *, step_px: float = 2.0, crease_deg: floa
     # subdivide: the projected length decides the count (16 pieces measure a distorted edge)
     u16 = np.linspace(0, 1, 17)
     P = a[:, None] + u16[None, :, None] * (b - a)[:, None]
-    px = _project(P, camera).reshape(len(a), 17, 2)
+    px = project_points(P, camera).reshape(len(a), 17, 2)
     plen = np.linalg.norm(np.diff(px, axis=1), axis=2).sum(1)
     W, H = camera.width, camera.height
     count = np.clip(np.ceil(plen / step_px), 1, None).astype(np.int64)
@@ -169,7 +171,7 @@ def visible_edge_samples(mesh, camera, *, step_px: float = 2.0, crease_deg: floa
     d = b - a
     d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
     dirs = d[edge]
-    q = _project(X, camera)
+    q = project_points(X, camera)
     z = X @ R[2] + t[2]
     ends = np.minimum(u, 1 - u) * plen[edge]
     inside = ((z > near) & (q[:, 0] > 0.5) & (q[:, 0] < W - 1.5) & (q[:, 1] > 0.5) & (q[:, 1] < H - 1.5)
@@ -179,7 +181,7 @@ def visible_edge_samples(mesh, camera, *, step_px: float = 2.0, crease_deg: floa
         depth, cam_s, _ = _depth_buffer(mesh, camera, raster_pixels, geom)
     else:
         cam_s = _scaled_camera(camera, size=(depth.shape[1], depth.shape[0]))[0]
-    qs = _project(X, cam_s)
+    qs = project_points(X, cam_s)
     h, w = depth.shape
     x0 = np.clip(np.floor(qs[:, 0]).astype(np.int64), 0, w - 2)
     y0 = np.clip(np.floor(qs[:, 1]).astype(np.int64), 0, h - 2)
@@ -227,8 +229,8 @@ def _clip_to_view(a, b, camera, near):
 def _normals(X, dirs, camera):
     """Projected points ``(N, 2)`` and unit image normals ``(N, 2)`` of the edges through ``X``."""
     f = 1e-3 * np.maximum(X @ camera.R[2] + camera.t[2], 1e-9)  # a millimetre at a metre
-    p = _project(X, camera)
-    p2 = _project(X + dirs * f[:, None], camera)
+    p = project_points(X, camera)
+    p2 = project_points(X + dirs * f[:, None], camera)
     tg = p2 - p
     tg /= np.maximum(np.linalg.norm(tg, axis=1, keepdims=True), 1e-300)
     return p, np.stack([-tg[:, 1], tg[:, 0]], 1)
@@ -409,12 +411,12 @@ def refine_on_edges(photo_gray, mesh, pose, world, pixel, *, focal: bool | None 
         K = K0.copy()
         if focal:
             K[0, 0] = K[1, 1] = np.exp(theta[6])
-        pa = _project(X_all, Camera(K=K, R=cv2.Rodrigues(theta[:3])[0], t=theta[3:6], width=W, height=H,
+        pa = project_points(X_all, Camera(K=K, R=cv2.Rodrigues(theta[:3])[0], t=theta[3:6], width=W, height=H,
                                     dist=pose.dist))
         Ko = K0.copy()
         if focal:
             Ko[0, 0] = Ko[1, 1] = np.exp(theta_old[6])
-        pb = _project(X_all, Camera(K=Ko, R=cv2.Rodrigues(theta_old[:3])[0], t=theta_old[3:6], width=W, height=H,
+        pb = project_points(X_all, Camera(K=Ko, R=cv2.Rodrigues(theta_old[:3])[0], t=theta_old[3:6], width=W, height=H,
                                     dist=pose.dist))
         moved = float(np.sqrt(np.mean(np.sum((pa - pb) ** 2, 1))))
         r_now = max(1.5 * size, min(r_now, 3.0 * s_e + 4 * moved))
@@ -427,7 +429,7 @@ def refine_on_edges(photo_gray, mesh, pose, world, pixel, *, focal: bool | None 
     tv = theta[3:6].copy()
     e = reprojection_errors(world, pixel, K, pose.dist, R, tv)
     rms = float(np.sqrt(np.mean(e[inl] ** 2)))
-    p_end = _project(X_all, Camera(K=K, R=R, t=tv, width=W, height=H, dist=pose.dist))
+    p_end = project_points(X_all, Camera(K=K, R=R, t=tv, width=W, height=H, dist=pose.dist))
     info = EdgeRefinement(int(len(X_all)), used, e_rms, rms, sig_m, done_rounds,
                           float(np.sqrt(np.mean(np.sum((p_end - p_start) ** 2, 1)))) if len(X_all) else 0.0)
     return Pose(K, pose.dist, R, tv, inl, e, rms, pose.focal_estimated, pose.iterations), info

@@ -17,7 +17,7 @@ import os
 import numpy as np
 
 from ..errors import SceneError
-from ..scene import _Ctx, _desc, _load_yaml
+from ..config import Context, describe, load_yaml
 
 __all__ = ["MarkerSpec", "BoardSpec", "MarkersFile", "PointsFile", "Intrinsics",
            "load_markers", "load_points", "load_intrinsics", "aruco_dictionaries", "MIN_POINTS"]
@@ -103,7 +103,7 @@ def aruco_dictionaries() -> dict:
     return {n: getattr(cv2.aruco, n) for n in dir(cv2.aruco) if n.startswith("DICT_")}
 
 
-def _rigid(ctx: _Ctx, v, key: str) -> np.ndarray:
+def _rigid(ctx: Context, v, key: str) -> np.ndarray:
     M = ctx.matrix(v, 4, 4, key)
     if not np.allclose(M[3], [0, 0, 0, 1], rtol=0, atol=1e-12):
         ctx.fail(key, f"expected the last row [0, 0, 0, 1], got {M[3].tolist()}")
@@ -118,25 +118,25 @@ def _rigid(ctx: _Ctx, v, key: str) -> np.ndarray:
     return M
 
 
-def _positive(ctx: _Ctx, v, key: str, what: str) -> float:
+def _positive(ctx: Context, v, key: str, what: str) -> float:
     x = ctx.number(v, key, what)
     if x <= 0:
-        ctx.fail(key, f"expected {what}, got {_desc(v)}")
+        ctx.fail(key, f"expected {what}, got {describe(v)}")
     return x
 
 
 def load_markers(path) -> MarkersFile:
     """Read and validate a MARKERS.yaml (printed ArUco markers and/or ChArUco boards)."""
     path = os.fspath(path)
-    ctx = _Ctx(path)
-    d = _load_yaml(path)
+    ctx = Context(path)
+    d = load_yaml(path)
     ctx.keys(d, _MARKERS_KEYS, ("dictionary",), "")
     dicts = aruco_dictionaries()
     name = d["dictionary"]
     if not isinstance(name, str) or name not in dicts:
         close = difflib.get_close_matches(str(name), list(dicts), n=1)
         hint = f" (did you mean '{close[0]}'?)" if close else " (an OpenCV aruco name such as 'DICT_4X4_50')"
-        ctx.fail("dictionary", f"unknown dictionary {_desc(name)}{hint}")
+        ctx.fail("dictionary", f"unknown dictionary {describe(name)}{hint}")
     import cv2
 
     dict_size = int(cv2.aruco.getPredefinedDictionary(dicts[name]).bytesList.shape[0])
@@ -150,18 +150,18 @@ def load_markers(path) -> MarkersFile:
     markers = []
     raw = d.get("markers") or []
     if not isinstance(raw, (list, tuple)):
-        ctx.fail("markers", f"expected a list of markers, got {_desc(raw)}")
+        ctx.fail("markers", f"expected a list of markers, got {describe(raw)}")
     for i, item in enumerate(raw):
         k = f"markers[{i}]"
         item = ctx.mapping(item, k)
         ctx.keys(item, _MARKER_KEYS, _MARKER_KEYS, k)
         mid = item["id"]
         if isinstance(mid, bool) or not isinstance(mid, int) or not 0 <= mid < dict_size:
-            ctx.fail(f"{k}.id", f"expected a marker id from 0 to {dict_size - 1} ({name}), got {_desc(mid)}")
+            ctx.fail(f"{k}.id", f"expected a marker id from 0 to {dict_size - 1} ({name}), got {describe(mid)}")
         c = item["corners"]
         if not isinstance(c, (list, tuple)) or len(c) != 4:
             ctx.fail(f"{k}.corners", f"expected 4 corners [[x, y, z], ...] in OpenCV's order (top-left, "
-                     f"top-right, bottom-right, bottom-left), got {_desc(c)}")
+                     f"top-right, bottom-right, bottom-left), got {describe(c)}")
         corners = ctx.matrix(c, 4, 3, f"{k}.corners")
         sides = np.linalg.norm(corners - np.roll(corners, -1, 0), axis=1)
         if not np.all(sides > 1e-12 * max(1.0, float(np.abs(corners).max()))):
@@ -172,7 +172,7 @@ def load_markers(path) -> MarkersFile:
     boards = []
     raw = d.get("boards") or []
     if not isinstance(raw, (list, tuple)):
-        ctx.fail("boards", f"expected a list of boards, got {_desc(raw)}")
+        ctx.fail("boards", f"expected a list of boards, got {describe(raw)}")
     for j, item in enumerate(raw):
         k = f"boards[{j}]"
         item = ctx.mapping(item, k)
@@ -181,7 +181,7 @@ def load_markers(path) -> MarkersFile:
         sq = item["squares"]
         if (not isinstance(sq, (list, tuple)) or len(sq) != 2
                 or any(isinstance(s, bool) or not isinstance(s, int) or s < 2 for s in sq)):
-            ctx.fail(f"{k}.squares", f"expected [columns, rows], two integers >= 2, got {_desc(sq)}")
+            ctx.fail(f"{k}.squares", f"expected [columns, rows], two integers >= 2, got {describe(sq)}")
         square = _positive(ctx, item["square_length"], f"{k}.square_length", "a positive length (world units)")
         mlen = _positive(ctx, item["marker_length"], f"{k}.marker_length", "a positive length (world units)")
         if mlen >= square:
@@ -202,15 +202,15 @@ def load_points(path) -> PointsFile:
     """Read clicked correspondences: POINTS.yaml (``points: [{pixel: [u, v], world: [x, y, z]}]``)
     or a CSV with the columns ``u, v, x, y, z`` (a header line naming them is optional)."""
     path = os.fspath(path)
-    ctx = _Ctx(path)
+    ctx = Context(path)
     if path.lower().endswith(".csv"):
         pix, wld = _points_csv(ctx, path)
     else:
-        d = _load_yaml(path)
+        d = load_yaml(path)
         ctx.keys(d, ("points",), ("points",), "")
         pts = d["points"]
         if not isinstance(pts, (list, tuple)):
-            ctx.fail("points", f"expected a list of {{pixel: [u, v], world: [x, y, z]}}, got {_desc(pts)}")
+            ctx.fail("points", f"expected a list of {{pixel: [u, v], world: [x, y, z]}}, got {describe(pts)}")
         pix, wld = [], []
         for i, item in enumerate(pts):
             k = f"points[{i}]"
@@ -228,7 +228,7 @@ def load_points(path) -> PointsFile:
     return PointsFile(path, pix, wld)
 
 
-def _points_csv(ctx: _Ctx, path: str):
+def _points_csv(ctx: Context, path: str):
     try:
         with open(path, newline="", encoding="utf-8") as fh:
             rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
@@ -261,8 +261,8 @@ def load_intrinsics(path, width: int | None = None, height: int | None = None) -
     """Read INTRINSICS.yaml (the camera block without ``world_to_camera``); with ``width`` and
     ``height`` given (the photo's), a different size is an error."""
     path = os.fspath(path)
-    ctx = _Ctx(path)
-    d = _load_yaml(path)
+    ctx = Context(path)
+    d = load_yaml(path)
     ctx.keys(d, _INTRINSICS_KEYS, ("K", "width", "height"), "")
     w, h = ctx.integer(d["width"], "width"), ctx.integer(d["height"], "height")
     K = ctx.matrix(d["K"], 3, 3, "K")
@@ -276,7 +276,7 @@ def load_intrinsics(path, width: int | None = None, height: int | None = None) -
         n = len(v) if isinstance(v, (list, tuple)) else -1
         if n not in _DIST_SIZES:
             ctx.fail("dist", f"expected a list of 4, 5, 8 or 12 OpenCV distortion coefficients "
-                     f"[k1, k2, p1, p2, k3, ...], got {_desc(v)}")
+                     f"[k1, k2, p1, p2, k3, ...], got {describe(v)}")
         dist = ctx.vector(v, n, "dist", "(OpenCV distortion coefficients)") if n else dist
     if width is not None and (w, h) != (width, height):
         ctx.fail("width", f"the intrinsics are for a {w}x{h} image but the photo is {width}x{height} "

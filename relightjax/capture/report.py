@@ -110,9 +110,9 @@ def overlay(photo_bgr: np.ndarray, mesh, camera, pixel=None, reprojected=None, *
         # samples one overlay pixel apart; consecutive visible samples of one edge are joined
         smp = visible_edge_samples(mesh, camera, step_px=1.0 / s, crease_deg=crease_deg, depth=depth)
         if len(smp.world):
-            from .edges import _project
+            from .edges import project_points
 
-            q = _project(smp.world, camera)
+            q = project_points(smp.world, camera)
             join = smp.visible[:-1] & smp.visible[1:] & (smp.edge[:-1] == smp.edge[1:])
             for i in np.nonzero(join)[0]:
                 draw(q[i:i + 2])

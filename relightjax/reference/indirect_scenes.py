@@ -25,9 +25,9 @@ from . import shapes
 
 
 def _tex():
-    from .scenes import _textures
+    from .scenes import textures
 
-    return _textures()
+    return textures()
 
 
 def _walls(X, Y, Z, names_albedo, tile=2.0, window=None):

@@ -35,7 +35,9 @@ from . import shapes
 CARD_ALBEDO = 0.8
 
 
-def _textures():
+def textures() -> dict:
+    """The reference scenes' albedo texture sources (scikit-image's sample images, grey uint8):
+    ``{"grass", "gravel", "brick"}``."""
     from skimage import data
 
     return {"grass": data.grass(), "gravel": data.gravel(), "brick": np.rot90(data.brick())}
@@ -47,7 +49,7 @@ def courtyard(width: int = 640, height: int = 480, gnomon_card: bool = False,
 
     ``gnomon_card``: the sundial calibration card (its fin's shadow makes the sun identifiable for
     the light fit) instead of the three-face card the accuracy tables were measured with."""
-    tex = _textures()
+    tex = textures()
     grass = shapes.albedo_texture(tex["grass"], [0.22, 0.30, 0.12], contrast=0.5)
     plaster = shapes.albedo_texture(tex["gravel"], [0.62, 0.58, 0.50], contrast=0.12)
     parts = [
@@ -104,7 +106,7 @@ def interreflection_ambient(parts, lamps) -> list:
 
 def room(width: int = 640, height: int = 480) -> rm.SceneDescription:
     """Closed room lit by two point lamps (strong interreflection)."""
-    tex = _textures()
+    tex = textures()
     X, Y, Z = ROOM[0] / 2, ROOM[1] / 2, ROOM[2]
     plaster = shapes.albedo_texture(tex["gravel"], [0.78, 0.74, 0.66], contrast=0.10)
     brick = shapes.albedo_texture(tex["brick"], [0.62, 0.36, 0.26], contrast=0.45)
@@ -156,7 +158,7 @@ def clutter(width: int = 640, height: int = 480, n_spheres: int = 16, n_cylinder
             n_boxes: int = 14, subdivisions: int = 3, sections: int = 48, seed: int = 0) -> rm.SceneDescription:
     """Many objects scattered on a gridded ground (``20 * 4**subdivisions`` triangles per sphere;
     the defaults give about 24,000 triangles), sun and sky."""
-    tex = _textures()
+    tex = textures()
     rng = np.random.default_rng(seed)
     placed: list = []  # (x, y, footprint radius)
 
