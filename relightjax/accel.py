@@ -44,6 +44,7 @@ PACKET_BATCH = 128  # packets per vmapped batch (measured: 32 -> 128 cut the 102
 K1 = 16  # candidate superblocks flattened per chunk
 BOX_SLACK = 1e-5  # internal units (bounding radius 1): the culls stay conservative under rounding
 MIN_TRIANGLES = 256  # below this the fused brute-force pass is faster (benchmarks/peers.py)
+SPLIT_LEVELS = 0  # image packets: each tile bisected this many times along its largest 3D extent
 
 
 class ShadowIndex(eqx.Module):
@@ -142,17 +143,45 @@ def _spheres(pts: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.concatenate([c.T, r[None]]).astype(np.float32)
 
 
-def _packet_order(N: int, shape: tuple[int, int] | None):
-    """Packet slot order: ``(order (NP*P,), P)`` with -1 for padding slots."""
+def _packet_order(N: int, shape: tuple[int, int] | None, pos: np.ndarray | None = None, nrm: np.ndarray | None = None):
+    """Packet slot order: ``(order (NP*P,), P)`` with -1 for padding slots. Samples that are not
+    an image (``pos (3, N)``, ``nrm (3, N)``: scattered points such as the transport's patch
+    sub-samples) go into packets in Morton order of position, grouped by the octant of their
+    normal, so a packet is a compact patch of surface facing one way (in input order a packet
+    of random points spans the scene and tests every block)."""
     if shape is not None and shape[0] * shape[1] == N and shape[0] > 0 and shape[1] > 0:
         H, W = shape
         Hp, Wp = -(-H // PT) * PT, -(-W // PT) * PT
         grid = np.full((Hp, Wp), -1, np.int64)
         grid[:H, :W] = np.arange(N).reshape(H, W)
         order = grid.reshape(Hp // PT, PT, Wp // PT, PT).transpose(0, 2, 1, 3).reshape(-1)
+        if SPLIT_LEVELS and pos is not None:
+            return _bisect(order.reshape(-1, PT * PT), pos, SPLIT_LEVELS)
         return order, PT * PT
     P = PT * PT
-    return np.concatenate([np.arange(N), np.full((-N) % P, -1)]), P
+    idx = np.arange(N)
+    if pos is not None and N > P:
+        lo, hi = pos.min(1, keepdims=True), pos.max(1, keepdims=True)
+        code = _morton3(((pos - lo) / np.maximum(hi - lo, 1e-30)).T)
+        octant = (nrm[0] > 0) * 4 + (nrm[1] > 0) * 2 + (nrm[2] > 0) if nrm is not None else 0
+        idx = np.lexsort((code, octant))
+    return np.concatenate([idx, np.full((-N) % P, -1)]), P
+
+
+def _bisect(rows: np.ndarray, pos: np.ndarray, levels: int):
+    """Each row of slots ``rows (G, P)`` (-1: padding) cut ``levels`` times in two at the median
+    of its samples along their axis of largest extent (padding last): a tile with a depth
+    discontinuity becomes a packet of the near and one of the far surface, whatever the light."""
+    for _ in range(levels):
+        real = rows >= 0
+        c = pos[:, np.where(real, rows, 0)]  # (3, G, m)
+        ext = np.where(real[None], c, -np.inf).max(2) - np.where(real[None], c, np.inf).min(2)  # (3, G)
+        ax = np.argmax(np.where(np.isfinite(ext), ext, 0.0), 0)
+        G, m = rows.shape
+        key = np.where(real, c[ax[:, None], np.arange(G)[:, None], np.arange(m)[None]], np.inf)
+        rows = np.take_along_axis(rows, np.argsort(key, 1, kind="stable"), 1)
+        rows = rows.reshape(rows.shape[0] * 2, rows.shape[1] // 2)
+    return rows.reshape(-1), rows.shape[1]
 
 
 def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull_closed: bool = True) -> ShadowIndex:
@@ -164,7 +193,7 @@ def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull
     """
     bv, bn, bw, bid, bcull, bsph, ssph = _blocks(geom, cull_closed)
     N = surf.size
-    order, P = _packet_order(N, shape)
+    order, P = _packet_order(N, shape, np.asarray(surf.position), np.asarray(surf.normal))
     real = order >= 0
     safe = np.where(real, order, 0)
     pos = np.asarray(surf.position)[:, safe]
@@ -182,6 +211,23 @@ def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull
                        pnrm=j(nrm.reshape(3, NP, P).astype(np.float32)),
                        pown=j(own.reshape(NP, P).astype(np.int32)), pvalid=j(valid.reshape(NP, P)),
                        inv=j(inv.astype(np.int32)))
+
+
+def pad_index(index: ShadowIndex, k: int) -> ShadowIndex:
+    """The index of the same samples followed by ``k`` padding samples: each maps to a packet
+    slot holding no valid sample (its result is always unoccluded; the caller's ``valid`` is
+    False there)."""
+    free = np.nonzero(~np.asarray(index.pvalid).reshape(-1))[0]
+    if free.size == 0:  # every slot holds a valid sample: add a packet of padding
+        NP, P = index.pvalid.shape
+        grow = lambda a, v: jnp.concatenate([a, jnp.full(a.shape[:-2] + (1, P), v, a.dtype)], -2)
+        index = eqx.tree_at(lambda i: (i.ppos, i.pnrm, i.pown, i.pvalid, i.psph), index,
+                            (grow(index.ppos, 0.0), grow(index.pnrm, 0.0), grow(index.pown, -1),
+                             grow(index.pvalid, False),
+                             jnp.concatenate([index.psph, jnp.asarray([[0.0], [0.0], [0.0], [-1.0]], jnp.float32)], 1)))
+        free = np.asarray([NP * P])
+    inv = jnp.concatenate([index.inv, jnp.full((k,), int(free[0]), index.inv.dtype)])
+    return eqx.tree_at(lambda i: i.inv, index, inv)
 
 
 # ------------------------------------------------------------------------------------------ query

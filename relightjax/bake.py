@@ -21,7 +21,7 @@ from jaxtyping import Array, Float
 from .geometry import Geometry
 from .irradiance import (Surface, combine, point_term, soft_sun_term, sky_visibility, sphere_directions,
                          sun_cone_samples)
-from .lights import Lighting
+from .lights import Lighting, point_internal
 from .raster import GBuffer
 
 if TYPE_CHECKING:
@@ -72,12 +72,23 @@ def surface_from_gbuffer(gb: GBuffer, geom: Geometry | None = None, index: bool 
     always/never), so shadow rays cost ~pixels x nearby triangles instead of pixels x triangles.
     """
     s = Surface.from_points(gb.position_internal.reshape(-1, 3), gb.normal.reshape(-1, 3),
-                            gb.tri_id.reshape(-1), gb.valid.reshape(-1))
+                            gb.tri_id.reshape(-1), gb.valid.reshape(-1), geom=geom)
     return s if geom is None else s.with_index(geom, gb.shape, force=index)
 
 
 def to_internal_points(geom: Geometry, p: Float[Array, "... 3"]) -> Float[Array, "... 3"]:
-    return (p - jnp.asarray(geom.centre, p.dtype)) / jnp.asarray(geom.scale, p.dtype)
+    """World points (float32, pure JAX) in the internal frame: the float64 centre is subtracted
+    as a float32 pair (its rounding does not add to the points')."""
+    c64 = np.asarray(geom.centre, np.float64)
+    c_hi = c64.astype(np.float32)
+    c_lo = (c64 - c_hi.astype(np.float64)).astype(np.float32)
+    return ((p - jnp.asarray(c_hi, p.dtype)) - jnp.asarray(c_lo, p.dtype)) / jnp.asarray(geom.scale, p.dtype)
+
+
+def point_light_internal(geom: Geometry, lighting: Lighting, j: int) -> Float[Array, "3"]:
+    """Point light ``j`` of ``lighting`` in the internal frame, with the float64 precision its
+    :class:`~relightjax.lights.Lighting` keeps (``point_position_lo``)."""
+    return point_internal(lighting, j, geom.centre, geom.scale)
 
 
 _soft = jax.jit(soft_sun_term)
@@ -109,7 +120,7 @@ def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: Bak
         else:
             cos = jnp.maximum(jnp.asarray(d, jnp.float32) @ surf.normal, 0.0)
             suns.append(jnp.where(surf.valid, cos, 0.0))
-    points = [_point(surf, to_internal_points(geom, lighting.point_position[j]), geom, shadows=options.shadows)
+    points = [_point(surf, point_light_internal(geom, lighting, j), geom, shadows=options.shadows)
               for j in range(lighting.num_points)]
     sun_terms = jnp.stack(suns) if suns else jnp.zeros((0, N), jnp.float32)
     point_terms = jnp.stack(points) if points else jnp.zeros((0, N), jnp.float32)
@@ -179,7 +190,7 @@ def refine_footprint(st, pt, gb: GBuffer, geom: Geometry, camera, lighting: Ligh
     order = np.concatenate(order)
     v, u = v_all[order], u_all[order]
     sv = np.concatenate(sv)
-    sub = Surface.from_points(np.concatenate(pos), np.concatenate(nrm), np.concatenate(tri), sv)
+    sub = Surface.from_points(np.concatenate(pos), np.concatenate(nrm), np.concatenate(tri), sv, geom=geom)
     if geom.num_triangles >= 256:
         sub = sub.with_index(geom)
     _, _, sst, spt = bake_surface(sub, geom, lighting, dataclasses.replace(options, sky_samples=0))

@@ -49,19 +49,44 @@ class Surface(eqx.Module):
 
     @staticmethod
     def from_points(position: Float[Array, "N 3"], normal: Float[Array, "N 3"], tri=None, valid=None,
-                    offset: bool = True) -> "Surface":
+                    offset: bool = True, geom: Geometry | None = None) -> "Surface":
         """From ``(N, 3)`` positions (internal frame) and unit normals; offsets the positions
-        off the surface for shadow rays unless ``offset=False``."""
+        off the surface for shadow rays unless ``offset=False``
+        (:func:`~relightjax.shadow.offset_points_soa`: with ``geom`` and ``tri`` each sample is
+        snapped onto its own triangle's plane first and the offset is local to it)."""
         p = jnp.asarray(position, jnp.float32).T
         n = jnp.asarray(normal, jnp.float32).T
         N = p.shape[1]
         tri = jnp.full((N,), -1, jnp.int32) if tri is None else jnp.asarray(tri, jnp.int32)
         valid = jnp.ones((N,), bool) if valid is None else jnp.asarray(valid, bool)
-        return Surface(position=offset_points_soa(p, n) if offset else p, normal=n, tri=tri, valid=valid)
+        return Surface(position=offset_points_soa(p, n, tri, geom) if offset else p, normal=n, tri=tri, valid=valid)
 
     @property
     def size(self) -> int:
         return int(self.tri.shape[0])
+
+    def padded(self, k: int) -> "Surface":
+        """These samples followed by ``k`` invalid ones (its index, if any, maps them to a slot
+        that never reports a hit): how the :class:`~relightjax.relight.Relighter` stores them, a
+        multiple of 16 long (XLA:CPU ran the shadow loops of an odd count several times slower)."""
+        if k == 0:
+            return self
+        pad = lambda a, v: jnp.concatenate([a, jnp.full(a.shape[:-1] + (k,), v, a.dtype)], -1)
+        index = None
+        if self.index is not None:
+            from .accel import pad_index
+
+            index = pad_index(self.index, k)
+        return Surface(position=pad(self.position, 0.0), normal=pad(self.normal, 0.0), tri=pad(self.tri, -1),
+                       valid=pad(self.valid, False), index=index)
+
+    def unpadded(self, n: int) -> "Surface":
+        """The first ``n`` samples (undoes :meth:`padded`)."""
+        if n == self.size:
+            return self
+        index = None if self.index is None else eqx.tree_at(lambda i: i.inv, self.index, self.index.inv[:n])
+        return Surface(position=self.position[:, :n], normal=self.normal[:, :n], tri=self.tri[:n],
+                       valid=self.valid[:n], index=index)
 
     def with_index(self, geom: Geometry, shape: tuple[int, int] | None = None, force: bool | None = None) -> "Surface":
         """This surface with a :class:`~relightjax.accel.ShadowIndex` against ``geom`` attached.

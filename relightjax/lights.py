@@ -34,6 +34,13 @@ class Lighting(eqx.Module):
     Shapes: ``ambient (3,)``, ``sun_direction (S, 3)``, ``sun_irradiance (S, 3)``,
     ``sun_angular_diameter_deg (S,)``, ``point_position (P, 3)``, ``point_intensity (P, 3)``;
     S or P may be 0. All float32.
+
+    ``point_position_lo (P, 3)`` or None: what float32 rounded off the float64 positions
+    (``p64 - float32(p64)``, set by :meth:`create`), so a light far from the origin keeps its
+    precision (1e5 m away a float32 coordinate is off by up to 4 mm): the internal frame is
+    reached by recentring the pair ``(hi - centre_hi) + (lo - centre_lo)``, as exact as float64
+    recentring on the host (:func:`point_internal`). A lighting built without it (None) or
+    whose ``point_position`` is replaced without it gets float32 positions, as given.
     """
 
     ambient: Float[Array, "3"]
@@ -42,6 +49,7 @@ class Lighting(eqx.Module):
     sun_angular_diameter_deg: Float[Array, " S"]
     point_position: Float[Array, "P 3"]
     point_intensity: Float[Array, "P 3"]
+    point_position_lo: Float[Array, "P 3"] | None = None
 
     @staticmethod
     def create(
@@ -61,7 +69,8 @@ class Lighting(eqx.Module):
         sd = sd / np.where(n > 0, n, 1.0)
         si = np.array([s[1] for s in suns], np.float32).reshape(-1, 3)
         sa = np.array([s[2] if len(s) > 2 else 0.0 for s in suns], np.float32).reshape(-1)
-        pp = np.array([p[0] for p in points], np.float32).reshape(-1, 3)
+        pp64 = np.array([p[0] for p in points], np.float64).reshape(-1, 3)
+        pp = pp64.astype(np.float32)
         pi_ = np.array([p[1] for p in points], np.float32).reshape(-1, 3)
         return Lighting(
             ambient=jnp.asarray(np.asarray(ambient, np.float32).reshape(3)),
@@ -70,6 +79,7 @@ class Lighting(eqx.Module):
             sun_angular_diameter_deg=jnp.asarray(sa),
             point_position=jnp.asarray(pp),
             point_intensity=jnp.asarray(pi_),
+            point_position_lo=jnp.asarray((pp64 - pp.astype(np.float64)).astype(np.float32)),
         )
 
     @property
@@ -90,7 +100,25 @@ class Lighting(eqx.Module):
             if a > 0:
                 item["angular_diameter_deg"] = float(a)
             lights.append(item)
-        for p, i in zip(np.asarray(self.point_position), np.asarray(self.point_intensity)):
+        pos = np.asarray(self.point_position, np.float64)
+        if self.point_position_lo is not None:
+            pos = pos + np.asarray(self.point_position_lo, np.float64)
+        for p, i in zip(pos, np.asarray(self.point_intensity)):
             lights.append({"type": "point", "position": [float(x) for x in p],
                            "intensity": [float(x) for x in i]})
         return {"ambient": [float(x) for x in np.asarray(self.ambient)], "lights": lights}
+
+
+def point_internal(lighting: Lighting, j: int, centre, scale: float) -> Float[Array, "3"]:
+    """Point light ``j``'s position in a geometry's internal frame (``(p - centre) / scale``,
+    pure JAX): the float32 pair ``(hi, lo)`` minus the float32 pair of the float64 ``centre``;
+    ``hi - centre_hi`` is exact for a light near the scene (Sterbenz), so the result keeps the
+    float64 position's precision to float32 rounding of the internal coordinates."""
+    c64 = np.asarray(centre, np.float64)
+    c_hi = c64.astype(np.float32)
+    c_lo = (c64 - c_hi.astype(np.float64)).astype(np.float32)
+    p = lighting.point_position[j]
+    d = (p - jnp.asarray(c_hi)) - jnp.asarray(c_lo)
+    if lighting.point_position_lo is not None:
+        d = d + lighting.point_position_lo[j]
+    return d / jnp.asarray(scale, p.dtype)

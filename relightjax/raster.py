@@ -4,9 +4,11 @@ The rasteriser is an exact primary-ray caster with screen-tile binning (the appr
 GPU rasterisers, without their sample-grid approximations):
 
 1. *Per triangle* (jitted): the bounding box of its projection onto the undistorted normalised
-   image plane ``(x/z, y/z)``; a triangle with a corner at or behind the camera plane gets the
-   whole screen, conservatively (so nothing needs near-plane clipping and nothing behind the
-   camera is ever drawn: the hit test below only accepts rays inside the triangle's cone).
+   image plane ``(x/z, y/z)``, clipped to the near plane ``z = NEAR_Z``: a triangle wholly
+   behind it is binned nowhere, one crossing it gets the box of its corners in front extended
+   along its crossing edges' projected directions (exact: those edges project to rays out to
+   infinity), not the whole screen. Geometry within ``NEAR_Z`` (1e-7 scene radii) of the
+   camera plane is not drawn; the hit test below only accepts rays inside the triangle's cone.
 2. *Binning* (jitted, two sizes read back to the host): every (triangle, tile) pair whose boxes
    overlap is listed, sorted by tile, and each tile gets a contiguous range of candidates.
    Tiles are ``TILE x TILE`` pixels; with lens distortion a tile's box is the box of its
@@ -32,11 +34,12 @@ from jaxtyping import Array, Float, Int
 
 from .camera import Camera
 from .geometry import Geometry
+from .shadow import cone_coeffs
 
 TILE = 16
 CAND_BLOCK = 32
 TILE_BATCH = 64
-NEAR_Z = 1e-7  # internal units: corners nearer the camera plane than this bin conservatively
+NEAR_Z = 1e-7  # internal units: the near plane (geometry nearer the camera plane is not drawn)
 
 
 class GBuffer(eqx.Module):
@@ -86,29 +89,51 @@ def _tile_boxes(xy: np.ndarray, tile: int):
 def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_hi, ntx, nty):
     V = jnp.stack([geom.v0, geom.v1, geom.v2], 1) - cam_c  # (T, 3, 3)
     P = V @ R.T
+    # clip each triangle to the half-space in front of the near plane z = NEAR_Z: its visible
+    # part projects into the box of its corners in front and, along each edge crossing the
+    # plane, of the ray from the front corner's projection A' outward: the projection of
+    # A + s (B - A) is A' + s / (z_A z(s)) * (dXY z_A - A_XY dz), a fixed direction, out to
+    # (practically) infinity as z(s) -> NEAR_Z. A triangle wholly behind the plane is not binned.
     z = P[..., 2]
-    front = jnp.all(z > NEAR_Z, axis=1)
-    zs = jnp.where(z > NEAR_Z, z, 1.0)
+    front = z > NEAR_Z  # (T, 3)
+    zs = jnp.where(front, z, 1.0)
     x, y = P[..., 0] / zs, P[..., 1] / zs
+    inf = jnp.float32(jnp.inf)
+    x0, x1 = jnp.min(jnp.where(front, x, inf), 1), jnp.max(jnp.where(front, x, -inf), 1)
+    y0, y1 = jnp.min(jnp.where(front, y, inf), 1), jnp.max(jnp.where(front, y, -inf), 1)
+    for k in range(3):
+        for j in ((k + 1) % 3, (k + 2) % 3):  # edges from front corner k to behind corner j
+            out = front[:, k] & ~front[:, j]
+            A, B = P[:, k], P[:, j]
+            dz = B[:, 2] - A[:, 2]
+            for axis in range(2):
+                dxy = B[:, axis] - A[:, axis]
+                g = dxy * A[:, 2] - A[:, axis] * dz
+                # the sign of g decides the side; within its rounding, extend both ways
+                err = 8 * jnp.finfo(P.dtype).eps * (jnp.abs(dxy * A[:, 2]) + jnp.abs(A[:, axis] * dz))
+                lo_ext = out & (g <= err)
+                hi_ext = out & (g >= -err)
+                if axis == 0:
+                    x0, x1 = jnp.where(lo_ext, -inf, x0), jnp.where(hi_ext, inf, x1)
+                else:
+                    y0, y1 = jnp.where(lo_ext, -inf, y0), jnp.where(hi_ext, inf, y1)
+    seen = jnp.any(front, 1)
+    x0, x1 = jnp.where(seen, x0, 0.0), jnp.where(seen, x1, 0.0)
+    y0, y1 = jnp.where(seen, y0, 0.0), jnp.where(seen, y1, 0.0)
+    fin = lambda a: jnp.where(jnp.isfinite(a), jnp.abs(a), 0.0)
     # widen by a few ulps so float rounding can never drop a pixel centre on the box's edge
-    x0, x1 = jnp.min(x, 1), jnp.max(x, 1)
-    y0, y1 = jnp.min(y, 1), jnp.max(y, 1)
-    mx = 1e-5 * (1.0 + jnp.maximum(jnp.abs(x0), jnp.abs(x1)))
-    my = 1e-5 * (1.0 + jnp.maximum(jnp.abs(y0), jnp.abs(y1)))
+    mx = 1e-5 * (1.0 + jnp.maximum(fin(x0), fin(x1)))
+    my = 1e-5 * (1.0 + jnp.maximum(fin(y0), fin(y1)))
     x0, x1, y0, y1 = x0 - mx, x1 + mx, y0 - my, y1 + my
     c0 = jnp.searchsorted(col_hi, x0, side="left")
     c1 = jnp.searchsorted(col_lo, x1, side="right") - 1
     r0 = jnp.searchsorted(row_hi, y0, side="left")
     r1 = jnp.searchsorted(row_lo, y1, side="right") - 1
-    c0 = jnp.where(front, c0, 0)
-    c1 = jnp.where(front, c1, ntx - 1)
-    r0 = jnp.where(front, r0, 0)
-    r1 = jnp.where(front, r1, nty - 1)
     nc = jnp.maximum(c1 - c0 + 1, 0)
     nr = jnp.maximum(r1 - r0 + 1, 0)
     # a triangle with zero area can never be hit: do not bin it
     area = jnp.linalg.norm(jnp.cross(geom.v1 - geom.v0, geom.v2 - geom.v0), axis=-1)
-    count = jnp.where(area > 0, nc * nr, 0)
+    count = jnp.where((area > 0) & seen, nc * nr, 0)
     return c0, r0, nc, count
 
 
@@ -129,9 +154,7 @@ def _bin_pairs(c0, r0, nc, count, total, ntiles, ntx):
 
 
 def _camera_coeffs(geom: Geometry, cam_c):
-    from .shadow import _cone_coeffs
-
-    nab, nbc, nca, ok = _cone_coeffs(geom, cam_c)
+    nab, nbc, nca, ok = cone_coeffs(geom, cam_c)
     # (T, 13): the three edge normals, the unit normal, and the plane distance w - n.C (zero
     # when the plane passes through the camera: never hit); t = (w - n.C) / (n.D)
     num = jnp.where(ok, geom.plane - geom.normal @ cam_c, 0.0)
@@ -140,7 +163,7 @@ def _camera_coeffs(geom: Geometry, cam_c):
 
 @jax.jit
 def _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, dirs_tiles):
-    """dirs_tiles (NT, TILE*TILE, 3) -> best (t, tri, eab, ebc, eca) per pixel."""
+    """dirs_tiles (NT, TILE*TILE, 3) -> the nearest hit's ``(t, tri)`` per pixel."""
     pad = jnp.full((CAND_BLOCK,), -1, jnp.int32)
     tri_sorted = jnp.concatenate([tri_sorted, pad])
     coeffs = jnp.concatenate([coeffs, jnp.zeros((1, coeffs.shape[1]), coeffs.dtype)])  # row -1
@@ -150,7 +173,7 @@ def _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, dirs_tiles):
         npx = D.shape[0]
 
         def body(k, carry):
-            best_t, best_i, best_e = carry
+            best_t, best_i = carry
             idx = jax.lax.dynamic_slice(tri_sorted, (start + k * CAND_BLOCK,), (CAND_BLOCK,))
             idx = jnp.where(jnp.arange(CAND_BLOCK) + k * CAND_BLOCK < count, idx, -1)
             c = coeffs[idx]  # (B, 13); row -1 is all zeros (never hit)
@@ -163,25 +186,19 @@ def _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, dirs_tiles):
             rows = jnp.arange(npx)
             tb = t[rows, j]
             ib = idx[j]
-            eb = e[rows, j, :3]
             better = tb < best_t  # strict: earlier (lower id) candidates win ties
-            return (jnp.where(better, tb, best_t), jnp.where(better, ib, best_i),
-                    jnp.where(better[:, None], eb, best_e))
+            return jnp.where(better, tb, best_t), jnp.where(better, ib, best_i)
 
-        init = (jnp.full((npx,), jnp.inf, D.dtype), jnp.full((npx,), -1, jnp.int32),
-                jnp.zeros((npx, 3), D.dtype))
+        init = (jnp.full((npx,), jnp.inf, D.dtype), jnp.full((npx,), -1, jnp.int32))
         nblocks = (count + CAND_BLOCK - 1) // CAND_BLOCK
         return jax.lax.fori_loop(0, nblocks, body, init)
 
     return jax.lax.map(one_tile, (tile_start, tile_count, dirs_tiles), batch_size=TILE_BATCH)
 
 
-def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
-    """Rasterise ``geom`` seen by ``camera`` into a :class:`GBuffer` (once per camera).
-
-    Exact ray casting of every pixel centre (distortion included: pixel rays come from
-    iterative ``cv2.undistortPoints`` of the pixel grid), binned into 16x16 tiles.
-    """
+def _setup(geom: Geometry, camera: Camera):
+    """Pixel rays and the per-triangle tile ranges: ``(d (Hp, Wp, 3) unit world directions,
+    cam_c, (c0, r0, nc, count) per triangle, ntx, nty)``."""
     H, W = camera.height, camera.width
     Hp, Wp = -(-H // TILE) * TILE, -(-W // TILE) * TILE
     nty, ntx = Hp // TILE, Wp // TILE
@@ -194,8 +211,27 @@ def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     cam_c = geom.to_internal(camera.center)
     f = lambda a: jnp.asarray(np.asarray(a, np.float32))
-    c0, r0, nc, count = _triangle_tile_ranges(geom, f(cam_c), f(R), f(col_lo), f(col_hi), f(row_lo),
-                                              f(row_hi), ntx=ntx, nty=nty)
+    ranges = _triangle_tile_ranges(geom, f(cam_c), f(R), f(col_lo), f(col_hi), f(row_lo), f(row_hi),
+                                   ntx=ntx, nty=nty)
+    return d, cam_c, ranges, ntx, nty
+
+
+def tile_pair_count(geom: Geometry, camera: Camera) -> Int[Array, " T"]:
+    """How many screen tiles each triangle is binned to ``(T,)`` (the rasteriser's work is the sum)."""
+    return _setup(geom, camera)[2][3]
+
+
+def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
+    """Rasterise ``geom`` seen by ``camera`` into a :class:`GBuffer` (once per camera).
+
+    Exact ray casting of every pixel centre (distortion included: pixel rays come from
+    iterative ``cv2.undistortPoints`` of the pixel grid), binned into 16x16 tiles.
+    """
+    H, W = camera.height, camera.width
+    d, cam_c, (c0, r0, nc, count), ntx, nty = _setup(geom, camera)
+    Hp, Wp = nty * TILE, ntx * TILE
+    R = camera.R
+    f = lambda a: jnp.asarray(np.asarray(a, np.float32))
     total = int(jnp.sum(count))
     ntiles = ntx * nty
     tri_sorted, tile_start, tile_count = _bin_pairs(c0, r0, nc, count, total=max(total, 1),
@@ -204,7 +240,7 @@ def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
         tile_count = jnp.zeros_like(tile_count)
     dirs_tiles = d.reshape(nty, TILE, ntx, TILE, 3).transpose(0, 2, 1, 3, 4).reshape(ntiles, TILE * TILE, 3)
     coeffs = _camera_coeffs(geom, f(cam_c))
-    t, tri, e = _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, f(dirs_tiles))
+    t, tri = _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, f(dirs_tiles))
     untile = lambda a: a.reshape(nty, ntx, TILE, TILE, *a.shape[2:]).swapaxes(1, 2).reshape(Hp, Wp, *a.shape[2:])[:H, :W]
     return _assemble(geom, f(cam_c), f(R), f(d[:H, :W]), untile(t), untile(tri))
 

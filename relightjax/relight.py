@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from .bake import Bake, surface_from_gbuffer, to_internal_points
+from .bake import Bake, point_light_internal, surface_from_gbuffer
 from .errors import NumericalError
 from .geometry import Geometry
 from .irradiance import Surface, combine, point_term, sun_term
@@ -45,22 +45,28 @@ RELIABLE_REL = 1e-2
 DELTA_REL = 1e-3
 NON_FINITE_LIGHT = ("a light parameter is NaN or Inf (every ambient, direction, irradiance, angular diameter, "
                     "position and intensity must be finite)")
+# per-sample arrays are stored padded to a multiple of PAD samples (invalid padding): XLA:CPU
+# ran the shadow pass of an odd pixel count 4-7x slower (benchmarks/scaling.py, odd_n)
+PAD = 16
 
 
 class Relighter(eqx.Module):
     """Holds everything a frame does not change; ``relighter(lighting)`` relights the photo.
 
     All arrays are flattened over the ``N = H * W`` pixels, channels first (the layout XLA:CPU
-    vectorises best): ``albedo (3, N)`` the estimate of albedo/pi, ``photo (3, N)``,
-    ``irradiance_o (3, N)``, ``reliable (N,)``, ``sky (N,)``, ``delta (3,)``; original lights'
-    parameters and unit terms ``(S0, N)``, ``(P0, N)``.
+    vectorises best), and stored padded to ``Np``, a multiple of :data:`PAD` (invalid samples:
+    an odd pixel count made the shadow pass several times slower): ``albedo (3, Np)`` the
+    estimate of albedo/pi, ``photo (3, Np)``, ``irradiance_o (3, Np)``, ``sky (Np,)``,
+    ``samples`` the surface samples (:attr:`surf` is the same without the padding),
+    ``reliable (N,)``, ``delta (3,)``; original lights' parameters and unit terms ``(S0, Np)``,
+    ``(P0, Np)``.
     """
 
     albedo: Float[Array, "3 N"]
     photo: Float[Array, "3 N"]
     irradiance_o: Float[Array, "3 N"]
     reliable: Bool[Array, " N"]
-    surf: Surface
+    samples: Surface
     sky: Float[Array, " N"]
     delta: Float[Array, "3"]
     sun_direction_o: Float[Array, "S0 3"]
@@ -131,15 +137,30 @@ class Relighter(eqx.Module):
         A[unrel] = fallback[unrel]
         clip_px = valid & clipped & finite
         A[clip_px] = np.maximum(Lf[clip_px] / np.maximum(Io[clip_px], RELIABLE_REL * med), fallback[clip_px])
+        k = (-surf.size) % PAD
+        pad = lambda a, v=0: jnp.pad(jnp.asarray(a), [(0, 0)] * (np.ndim(a) - 1) + [(0, k)], constant_values=v)
+        transport = None if indirect is None else indirect.transport
+        if transport is not None and k:
+            transport = eqx.tree_at(lambda t: (t.up_idx, t.up_w), transport,
+                                    (pad(transport.up_idx), pad(transport.up_w)))
         return Relighter(
-            albedo=jnp.asarray(A.T), photo=jnp.asarray(Lf.T), irradiance_o=jnp.asarray(Io.T),
-            reliable=jnp.asarray(reliable), surf=surf, sky=jnp.asarray(sky, jnp.float32),
+            albedo=pad(A.T), photo=pad(Lf.T), irradiance_o=pad(Io.T),
+            reliable=jnp.asarray(reliable), samples=surf.padded(k), sky=pad(np.asarray(sky, np.float32)),
             delta=jnp.asarray(DELTA_REL * med),
             sun_direction_o=lo.sun_direction, sun_diameter_o=lo.sun_angular_diameter_deg,
-            sun_terms_o=jnp.asarray(sun_terms, jnp.float32), point_position_o=lo.point_position,
-            point_terms_o=jnp.asarray(point_terms, jnp.float32), geom=geom, shape=tuple(shape),
-            transport=None if indirect is None else indirect.transport,
-            indirect_o=None if indirect is None else indirect.terms)
+            sun_terms_o=pad(np.asarray(sun_terms, np.float32)), point_position_o=lo.point_position,
+            point_terms_o=pad(np.asarray(point_terms, np.float32)), geom=geom, shape=tuple(shape),
+            transport=transport, indirect_o=None if indirect is None else pad(indirect.terms))
+
+    @property
+    def num_samples(self) -> int:
+        """``N``, the samples (pixels) without the padding."""
+        return int(self.reliable.shape[0])
+
+    @property
+    def surf(self) -> Surface:
+        """The surface samples, ``N`` of them (the stored :attr:`samples` without the padding)."""
+        return self.samples.unpadded(self.num_samples)
 
     def __call__(self, lighting: Lighting, return_aux: bool = False):
         """Relit image ``(H, W, 3)`` float32 linear; with ``return_aux`` also a dict with
@@ -157,12 +178,17 @@ class Relighter(eqx.Module):
 
     def irradiance(self, lighting: Lighting) -> Float[Array, "3 N"]:
         """``I_r`` at every pixel, ``(3, N)``, reusing the cached terms of unchanged lights.
+        (:meth:`irradiance_padded` is the same over the ``Np`` stored samples.)"""
+        return self.irradiance_padded(lighting)[:, :self.num_samples]
+
+    def irradiance_padded(self, lighting: Lighting) -> Float[Array, "3 Np"]:
+        """:meth:`irradiance` over the ``Np`` stored (padded) samples.
 
         A non-finite light parameter (NaN or Inf in any field of ``lighting``) is an error
         (``eqx.error_if``: an ``EquinoxRuntimeError`` when the frame runs), whatever the original
         lighting: it neither reaches the image as NaN nor silently contributes nothing."""
         lighting = check_finite(lighting)
-        s = self.surf
+        s = self.samples
 
         N = s.size
         zero = lambda: jnp.zeros((N,), jnp.float32)
@@ -180,8 +206,9 @@ class Relighter(eqx.Module):
             k = jnp.argmax(same)
             return jax.lax.cond(jnp.any(same), lambda: self.sun_terms_o[k], lambda: sun_term(s, d, self.geom))
 
-        def point(p):
-            pi = to_internal_points(self.geom, p)
+        def point(j):
+            p = lighting.point_position[j]
+            pi = point_light_internal(self.geom, lighting, j)
             if self.point_position_o.shape[0] == 0:
                 return jax.lax.cond(jnp.all(jnp.isfinite(pi)), lambda: point_term(s, pi, self.geom), zero)
             same = jnp.all(self.point_position_o == p, -1)
@@ -191,7 +218,7 @@ class Relighter(eqx.Module):
         # a static loop over the (few) lights: outside vmap each lax.cond really skips the
         # shadow test of a light that matches a baked one
         st = [sun(lighting.sun_direction[i], lighting.sun_angular_diameter_deg[i]) for i in range(lighting.num_suns)]
-        pt = [point(lighting.point_position[j]) for j in range(lighting.num_points)]
+        pt = [point(j) for j in range(lighting.num_points)]
         st = jnp.stack(st) if st else jnp.zeros((0, N), jnp.float32)
         pt = jnp.stack(pt) if pt else jnp.zeros((0, N), jnp.float32)
         direct = combine(lighting.ambient, self.sky, lighting.sun_irradiance, st, lighting.point_intensity, pt)
@@ -233,14 +260,14 @@ class Relighter(eqx.Module):
             light(same, 1, lighting.sun_irradiance[i], jnp.all(jnp.isfinite(d)), lambda: sun_term(s, d, self.geom))
         for j in range(lighting.num_points):
             p = lighting.point_position[j]
-            pi = to_internal_points(self.geom, p)
+            pi = point_light_internal(self.geom, lighting, j)
             same = jnp.all(self.point_position_o == p, -1) if P0 else None
             light(same, 1 + S0, lighting.point_intensity[j], jnp.all(jnp.isfinite(pi)),
                   lambda: point_term(s, pi, self.geom))
         E = combine_indirect(jnp.stack(W), self.indirect_o)
         if lighting.num_suns + lighting.num_points == 0:
             return E
-        return E + jax.lax.cond(any_new, lambda: tr.indirect(new), lambda: jnp.zeros((3, self.surf.size), jnp.float32))
+        return E + jax.lax.cond(any_new, lambda: tr.indirect(new), lambda: jnp.zeros((3, self.samples.size), jnp.float32))
 
 
 def check_finite(lighting: Lighting) -> Lighting:
@@ -259,12 +286,12 @@ def check_finite(lighting: Lighting) -> Lighting:
 @functools.partial(jax.jit, static_argnames=("return_aux",))
 def _relight(r: Relighter, lighting: Lighting, return_aux: bool):
     H, W = r.shape
-    img = lambda x: jnp.moveaxis(x.reshape(3, H, W), 0, -1)  # (3, N) -> (H, W, 3), fused
-    Ir = r.irradiance(lighting)
-    relit = jnp.where(r.surf.valid[None, :], r.albedo * Ir, r.photo)
+    img = lambda x: jnp.moveaxis(x[:, :H * W].reshape(3, H, W), 0, -1)  # (3, Np) -> (H, W, 3), fused
+    Ir = r.irradiance_padded(lighting)
+    relit = jnp.where(r.samples.valid[None, :], r.albedo * Ir, r.photo)
     if not return_aux:
         return img(relit)
     d = r.delta[:, None]
-    ratio = jnp.where(r.surf.valid[None, :], (Ir + d) / (r.irradiance_o + d), 1.0)
+    ratio = jnp.where(r.samples.valid[None, :], (Ir + d) / (r.irradiance_o + d), 1.0)
     aux = {"irradiance": img(Ir), "ratio": img(ratio), "reliable": r.reliable.reshape(H, W)}
     return img(relit), aux

@@ -17,11 +17,11 @@ Speed. On the CPU the fastest layout for the paper's crude models is structure o
 the points with the loop over triangles unrolled inside ``jit`` so XLA fuses everything into
 one pass over the points (NOTES.md: ~20x faster than ``lax.scan`` over triangles). Beyond
 ``UNROLL_MAX`` triangles we scan over blocks of ``BLOCK`` triangles, each block unrolled. This
-is exact for any mesh and linear in triangles; acceleration for large meshes is ``issue 5``.
+is exact for any mesh and linear in triangles; :mod:`relightjax.accel` accelerates large meshes.
 
 Three entry points, one per ray family (each a restatement of the same test):
-- :func:`occluded_directional`: all rays share one direction (a sun sample);
-- :func:`occluded_toward_point`: segments from each point to one position (a point light);
+- :func:`occluded_directional_soa`: all rays share one direction (a sun sample);
+- :func:`occluded_toward_point_soa`: segments from each point to one position (a point light);
 - :func:`any_hit`: general rays ``(origin, direction, tmax)`` (sky visibility, tests).
 Each takes one example; batch lights with ``jax.vmap``.
 """
@@ -38,27 +38,43 @@ from .geometry import Geometry
 
 UNROLL_MAX = 96
 BLOCK = 32
-# Offset of shadow-ray origins along the geometric normal, in units of the scene's bounding
-# radius (the internal frame), plus a few ulps of the coordinate magnitude.
-OFFSET_REL = 2e-5
+# Shadow-ray origins leave their surface along the (light-side) geometric normal by
+# OFFSET_ULPS float32 spacings of the sample's own coordinates (its position and its own
+# triangle's plane offset), after the sample is snapped onto its own triangle's plane: local to
+# each sample, never a fraction of the whole scene (a 200 m ground no longer lifts every origin
+# by 2.8 mm, above a thin fin standing on it).
 OFFSET_ULPS = 64.0
+# Host ray casters that cannot skip the ray's own triangle (Embree, in the transport's gather
+# rays) still need a scene-relative offset: internal units (bounding radius 1).
+OFFSET_REL = 2e-5
 
 
-def offset_points(points: Float[Array, "N 3"], normals: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
-    """Move ray origins ``(N, 3)`` (or ``(3, N)`` with ``axis=0`` data, see
-    :func:`offset_points_soa`) off their surface along the (light-side) geometric normal.
+def offset_points_soa(points: Float[Array, "3 N"], normals: Float[Array, "3 N"],
+                      tri: Int[Array, " N"] | None = None, geom: Geometry | None = None) -> Float[Array, "3 N"]:
+    """Move ray origins ``(3, N)`` (internal frame) off their surface along the unit normals
+    ``(3, N)`` (facing the side the rays leave from).
 
-    The offset scales with the scene (internal coordinates have bounding radius 1) and with the
-    float32 spacing at the point's magnitude, never a fixed world-space epsilon.
+    With ``tri`` (the own triangle, -1 for none) and ``geom``, a sample is first snapped onto its
+    own triangle's plane (removing the primary ray's rounding, ~ulps of the camera distance),
+    then moved ``OFFSET_ULPS`` spacings of ``max(|p|, |plane offset|)``: what the plane tests of
+    its neighbours can mistake, and nothing more. Shadow rays skip their own triangle, so the
+    offset only has to clear the neighbours' rounding. Without them the offset is the same
+    number of spacings of ``max(|p|, 1)`` (unsnapped positions may carry the rounding of a ray
+    from a camera a few scene radii away).
     """
-    return offset_points_soa(points.T, normals.T).T
-
-
-def offset_points_soa(points: Float[Array, "3 N"], normals: Float[Array, "3 N"]) -> Float[Array, "3 N"]:
-    """:func:`offset_points` on ``(3, N)`` coordinates."""
-    mag = jnp.max(jnp.abs(points), axis=0, keepdims=True)
-    eps = OFFSET_REL + OFFSET_ULPS * jnp.finfo(points.dtype).eps * mag
-    return points + eps * normals
+    eps = jnp.finfo(points.dtype).eps
+    mag = jnp.max(jnp.abs(points), axis=0)
+    if tri is None or geom is None or geom.num_triangles == 0:
+        return points + OFFSET_ULPS * eps * jnp.maximum(mag, 1.0) * normals
+    own = tri >= 0
+    t = jnp.where(own, tri, 0)
+    n = geom.normal[t].T  # (3, N) unit geometric normal of the own triangle (either side)
+    w = geom.plane[t]
+    dist = n[0] * points[0] + n[1] * points[1] + n[2] * points[2] - w
+    dist = jnp.where(own, dist, 0.0)
+    snapped = points - dist * n
+    mag = jnp.where(own, jnp.maximum(jnp.max(jnp.abs(snapped), axis=0), jnp.abs(w)), jnp.maximum(mag, 1.0))
+    return snapped + OFFSET_ULPS * eps * mag * normals
 
 
 def _reduce_over_triangles(
@@ -153,18 +169,6 @@ def orthonormal_basis(d: Float[Array, "3"]) -> tuple[Array, Array]:
     return e1, e2
 
 
-def occluded_directional(
-    points: Float[Array, "N 3"],
-    direction: Float[Array, "3"],
-    geom: Geometry,
-    ignore_tri: Int[Array, " N"] | None = None,
-    active: Bool[Array, " N"] | None = None,
-) -> Bool[Array, " N"]:
-    """True where the ray from ``points`` toward ``direction`` (unit, internal frame) hits a
-    triangle; see :func:`occluded_directional_soa` (the same on ``(3, N)`` coordinates)."""
-    return occluded_directional_soa(points.T, direction, geom, ignore_tri, active)
-
-
 def occluded_directional_soa(
     points: Float[Array, "3 N"],
     direction: Float[Array, "3"],
@@ -177,7 +181,7 @@ def occluded_directional_soa(
     Works in light space: each triangle and point is projected orthographically onto the plane
     normal to ``direction``; a 2D inside test with exactly antisymmetric edge functions and a
     plane-depth comparison (occluder nearer the light than the point). ``points`` should already
-    be offset (:func:`offset_points`); ``ignore_tri`` (the point's own triangle) is skipped.
+    be offset (:func:`offset_points_soa`); ``ignore_tri`` (the point's own triangle) is skipped.
 
     Culls (exact): edge-on and degenerate triangles; in closed parts (``geom.orient``) the
     triangles whose outward normal faces away from the sun (a ray that meets a closed surface
@@ -232,8 +236,8 @@ def occluded_directional_soa(
     return _reduce_over_triangles(coeffs, hit, points.shape[1], never, live, geom.short_loop)
 
 
-def _cone_coeffs(geom: Geometry, apex: Float[Array, "3"]):
-    """Per-triangle edge normals seen from ``apex``, oriented so inside means all >= 0.
+def cone_coeffs(geom: Geometry, apex: Float[Array, "3"]):
+    """Per-triangle (shared with the rasteriser's primary rays) edge normals seen from ``apex``, oriented so inside means all >= 0.
 
     Returns ``(nab, nbc, nca, ok)``: (T, 3) edge normals and (T,) bool, False for a triangle
     whose plane passes through the apex (it cannot be hit from there).
@@ -248,17 +252,6 @@ def _cone_coeffs(geom: Geometry, apex: Float[Array, "3"]):
     return s * nab, s * nbc, s * nca, vol != 0
 
 
-def occluded_toward_point(
-    points: Float[Array, "N 3"],
-    light: Float[Array, "3"],
-    geom: Geometry,
-    ignore_tri: Int[Array, " N"] | None = None,
-) -> Bool[Array, " N"]:
-    """True where the open segment from ``light`` to each point crosses a triangle; see
-    :func:`occluded_toward_point_soa` (the same on ``(3, N)`` coordinates)."""
-    return occluded_toward_point_soa(points.T, light, geom, ignore_tri)
-
-
 def occluded_toward_point_soa(
     points: Float[Array, "3 N"],
     light: Float[Array, "3"],
@@ -271,7 +264,7 @@ def occluded_toward_point_soa(
     is shadowed by a triangle if ``D = p - light`` lies in its cone (three dot products >= 0)
     and ``p`` and the light lie on opposite sides of the triangle's plane.
     """
-    nab, nbc, nca, ok = _cone_coeffs(geom, light)
+    nab, nbc, nca, ok = cone_coeffs(geom, light)
     sl = geom.normal @ light - geom.plane  # light's side of each plane
     sg = jnp.where(ok & (sl != 0), -jnp.sign(sl), 0.0).astype(light.dtype)
     nx, ny, nz = (geom.normal[:, k] * sg for k in range(3))

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .bake import to_internal_points
+from .bake import point_light_internal
 from .geometry import Geometry
 from .irradiance import Surface, point_term, sun_term
 from .lights import Lighting
@@ -110,7 +110,7 @@ def specular_pass(surf: Surface, view_dirs: Float[Array, "3 N"], part_ids: Int[A
         lobe = _lobe(n, s[:, None], view_dirs, m)
         total = total + lighting.sun_irradiance[i][:, None] * (g * lobe)[None, :]
     for j in range(lighting.num_points):
-        p = to_internal_points(geom, lighting.point_position[j])
+        p = point_light_internal(geom, lighting, j)
         g = point_term(surf, p, geom)  # max(0, n.l) V / r^2
         l = _normalize3(p[:, None] - surf.position)
         lobe = _lobe(n, l, view_dirs, m)

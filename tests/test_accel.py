@@ -219,3 +219,40 @@ def test_brute_force_culls_change_nothing_that_is_used(n_boxes):
         b = np.asarray(_sun(surf, jnp.asarray(d), plain))
         assert np.sum((a == 0) & np.asarray(surf.valid) & (np.asarray(surf.normal).T @ d > 0)) > 10
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("use_index", [True, False])
+def test_odd_sized_image_is_stored_padded_and_relights_the_same(clutter, use_index, monkeypatch):
+    """An odd width x odd height image: the Relighter stores its samples padded to a multiple
+    of relight.PAD (invalid padding; the index maps the padding to an empty slot), and the
+    frame equals what the unpadded samples give: A * (I_a sky + E max(0, n.s) V)."""
+    import relightjax.accel as accel
+    from relightjax.relight import PAD
+
+    monkeypatch.setattr(accel, "MIN_TRIANGLES", 0 if use_index else 10**9)
+    geom, _, _ = clutter
+    cam = look_at_camera([9, -10, 8], [0, 0, 0.8], 159, 119, 150.0)
+    gb = rasterize(geom, cam)
+    N = 159 * 119
+    photo = np.random.default_rng(1).uniform(0.1, 0.9, gb.shape + (3,)).astype(np.float32)
+    lo = Lighting.create(ambient=(0.3, 0.3, 0.35), suns=[(unit([0.4, -0.3, 0.8]), (3.0, 2.9, 2.7), 0.0)])
+    new = Lighting.create(ambient=(0.2, 0.25, 0.3), suns=[(unit([-0.6, 0.2, 0.5]), (2.0, 2.0, 1.8), 0.0)])
+    r = Relighter.build(photo, gb, geom, bake(gb, geom, lo, BakeOptions(sun_samples=1, footprint=1)))
+    assert r.samples.size % PAD == 0 and r.samples.size > N and r.surf.size == N
+    assert (r.surf.index is not None) == use_index
+    assert not np.asarray(r.samples.valid)[N:].any()
+    rel = np.asarray(r.reliable).reshape(gb.shape)
+    # the original lighting returns the photo (A = L_o / I_o, then A * I_o: two float32 roundings)
+    np.testing.assert_allclose(np.asarray(r(lo))[rel], photo[rel], rtol=3e-7 * 4)
+    surf = surface_from_gbuffer(gb, geom, index=False)
+    term = np.asarray(_sun(surf, new.sun_direction[0], geom))
+    shadowed = np.asarray(surf.valid) & (term == 0) & (np.asarray(new.sun_direction[0]) @ np.asarray(surf.normal) > 0)
+    assert shadowed.sum() > 20
+    Ir = (np.asarray(new.ambient)[:, None] * np.asarray(r.sky)[None, :N]
+          + np.asarray(new.sun_irradiance[0])[:, None] * term[None])
+    np.testing.assert_allclose(np.asarray(r.irradiance(new)), Ir, rtol=1e-6, atol=1e-7)
+    valid = np.asarray(gb.valid)
+    got = np.asarray(r(new))
+    want = np.asarray(r.albedo)[:, :N].T.reshape(gb.shape + (3,)) * Ir.T.reshape(gb.shape + (3,))
+    np.testing.assert_allclose(got[valid], want[valid], rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(got[~valid], photo[~valid])

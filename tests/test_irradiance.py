@@ -134,7 +134,7 @@ def test_point_light_is_I_h_over_r3_in_world_units(scale, offset):
     # rtol 1e-5 is 10x that (measured 3e-7)
     np.testing.assert_allclose(np.asarray(_point(on_plane, Lint, geom, shadows=False)), d[:, 2] / r**3, rtol=1e-5)
     # the bake's shading points (offset off the plane, shadow rays on): the same law at the
-    # actual points (the offset moves them 2e-5 scene radii toward the light)
+    # actual points (the offset moves them a few float32 spacings toward the light)
     surf = Surface.from_points(geom.to_internal(P), n, tri)
     Pa = positions_world(geom, surf)
     d = L - Pa
@@ -142,14 +142,7 @@ def test_point_light_is_I_h_over_r3_in_world_units(scale, offset):
     np.testing.assert_allclose(np.asarray(_point(surf, Lint, geom)), d[:, 2] / r**3, rtol=1e-5)
 
 
-_FLOAT32_LIGHTS = pytest.mark.xfail(strict=True, reason=(
-    "known limitation (issue 6): Lighting stores point-light positions as float32 world coordinates and "
-    "bake.to_internal_points recentres them in float32, so 1e5 m from the origin a light is off by "
-    "up to 4 mm (ulp 7.8 mm): I h / r^3 is wrong by 1e-2 for a 1 m scene and by 100 % for a 1 mm one"))
-
-
-@pytest.mark.parametrize("scale, offset", [pytest.param(s, o, marks=_FLOAT32_LIGHTS)
-                                           if (o != 0 and s <= 1) else (s, o) for s, o in SCENE_FRAMES])
+@pytest.mark.parametrize("scale, offset", SCENE_FRAMES)
 def test_baked_point_light_is_I_h_over_r3_in_world_units(scale, offset):
     # the same law through the public path: a Lighting in world coordinates, bake_surface
     geom, P, L, tri = point_light_scene(scale, offset)
@@ -295,7 +288,7 @@ def test_sky_visibility_beside_a_long_wall():
     dirs = sphere_directions(K, seed=5)
     sky = np.asarray(_sky(surf, jnp.asarray(dirs), geom))
     Pa = positions_world(geom, surf)
-    dist, Heff = -Pa[:, 0], H - Pa[:, 2]  # the offset raises the points by 2e-5 scene radii
+    dist, Heff = -Pa[:, 0], H - Pa[:, 2]  # the offset raises the points by a few float32 spacings
     expected = 1 - (1 - dist / np.sqrt(dist**2 + Heff**2)) / 2
     # Tolerance 0.01: a 4096-point rotated Fibonacci sphere (~2048 above the horizon) integrates
     # this indicator with error <= 0.0045 over 200 rotations (1024 points: up to 0.011)

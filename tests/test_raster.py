@@ -84,3 +84,46 @@ def test_empty_view_and_scale_invariance():
         assert np.mean(other == ids[0]) >= 0.999
     away = look_at_camera([6, -5, 4], [20, -5, 4], 32, 24, 30.0)
     assert np.all(np.asarray(rasterize(prepare_geometry(V, F, P), away).tri_id) == -1)
+
+
+def closed_room(n=6, half=5.0):
+    """A closed box room (each wall an n x n grid of quads) with a few boxes standing inside."""
+    parts = []
+    g = np.linspace(-half, half, n + 1)
+    for axis in range(3):
+        for side in (-half, half):
+            for i in range(n):
+                for j in range(n):
+                    c = np.zeros((4, 3))
+                    u, v = [a for a in range(3) if a != axis]
+                    c[:, axis] = side
+                    c[:, u] = [g[i], g[i + 1], g[i + 1], g[i]]
+                    c[:, v] = [g[j], g[j], g[j + 1], g[j + 1]]
+                    parts.append(quad(c))
+    for c in ([2.0, 1.0], [-2.5, -1.5], [1.0, -3.0]):
+        parts.append(box([c[0] - 0.5, c[1] - 0.5, -half], [c[0] + 0.5, c[1] + 0.5, -half + 1.5]))
+    return concat(*parts)
+
+
+def test_camera_inside_a_room_matches_embree_and_bins_nothing_behind_it():
+    from relightjax.raster import TILE, tile_pair_count
+
+    V, F, P = closed_room()
+    cam = look_at_camera([0.3, -0.2, -3.6], [4, 1, -4.2], 160, 120, 90.0)
+    geom = prepare_geometry(V, F, P)
+    gb = rasterize(geom, cam)
+    ref = embree_ids(V, F, cam)
+    assert np.all(ref >= 0)  # a closed room: every pixel sees a wall
+    assert np.mean(np.asarray(gb.tri_id) == ref) >= 0.999
+    count = np.asarray(tile_pair_count(geom, cam))
+    z = (V[F] - cam.center) @ cam.R[2]  # (T, 3) camera-space depth of the corners
+    behind = np.all(z <= 0, 1)
+    assert behind.sum() > len(F) // 4 and np.all(count[behind] == 0)
+    # a triangle crossing the camera plane is binned to the tiles its visible part can reach,
+    # not the whole screen: the floor (below the camera, seen below the horizon) never reaches
+    # the top row of tiles
+    ntiles = -(-160 // TILE) * -(-120 // TILE)
+    floor = np.all(V[F][..., 2] == -5.0, 1)
+    crossing = floor & ~behind & np.any(z <= 0, 1)
+    assert crossing.sum() > 0 and np.all(count[crossing] < ntiles)
+    assert count.sum() < 0.2 * len(F) * ntiles

@@ -28,12 +28,13 @@ from relightjax.bake import surface_from_gbuffer
 from relightjax.geometry import prepare_geometry
 from relightjax.irradiance import Surface, sun_term
 from relightjax.raster import rasterize
-from relightjax.shadow import UNROLL_MAX, any_hit, occluded_directional, occluded_toward_point
+from relightjax.shadow import UNROLL_MAX, any_hit, occluded_directional_soa, occluded_toward_point_soa
 from scenes import box, box_on_plane, concat, look_at_camera, quad
 
 _any_hit = jax.jit(any_hit)
-_directional = jax.jit(occluded_directional)
-_toward = jax.jit(occluded_toward_point)
+# (N, 3) points, as the tests build them; the library takes (3, N)
+_directional = jax.jit(lambda p, d, g, *a: occluded_directional_soa(p.T, d, g, *a))
+_toward = jax.jit(lambda p, q, g, *a: occluded_toward_point_soa(p.T, q, g, *a))
 _sun = jax.jit(sun_term, static_argnames=("shadows",))
 
 
@@ -365,7 +366,7 @@ def test_shadow_image_is_scale_free_and_has_no_acne():
         assert np.mean(part == ref_part) >= 0.999
         cos = np.sum(normal * s, -1)
         # no acne: every ground pixel clearly outside the analytic shadow (band 1e-3 box sizes,
-        # far more than rounding and the normal offset, 2e-5 scene radii) is lit, exactly cos
+        # far more than rounding and the normal offset, 64 float32 spacings) is lit, exactly cos
         ground = part == 0
         m = shadow_margin(pos[ground][:, :2], pos[ground][:, 2], s.astype(np.float64))
         lit = ground.copy()
@@ -379,6 +380,34 @@ def test_shadow_image_is_scale_free_and_has_no_acne():
         # the box's own sun-facing faces cannot be shadowed by the (convex) box: no self-acne
         sunny_box = (part == 1) & (cos > 1e-3)
         assert sunny_box.sum() > 100 and np.all(term[sunny_box] > 0), (scale, offset)
+
+
+@pytest.mark.parametrize("elevation", [10.0, 45.0])
+def test_thin_fin_on_a_large_ground_casts_its_whole_shadow(elevation):
+    """A fin 2 mm tall and 0.5 mm thick standing on a 200 m ground: the offset of the shadow-ray
+    origins is local to each sample (float32 spacings at its own coordinates), not a fraction
+    of the scene (2e-5 radii = 2.8 mm here, which lifted every ground origin above the fin and
+    lit its whole shadow). Ground pixels in the analytic shadow band are shadowed, those
+    clearly outside it are lit with exactly max(0, n.s)."""
+    th, h = 0.25e-3, 2e-3
+    V, F, P = concat(quad([[-100, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]]),
+                     box([-th, -0.5, 0], [th, 0.5, h]))
+    geom = prepare_geometry(V, F, P)
+    cam = look_at_camera([0.01, 0, 0.05], [0.01, 0, 0], 96, 72, 120.0, up=(0, 1, 0))
+    gb = rasterize(geom, cam)
+    e = math.radians(elevation)
+    s = np.array([-math.cos(e), 0.0, math.sin(e)], np.float32)
+    term = np.asarray(_sun(surface_from_gbuffer(gb, geom), jnp.asarray(s), geom)).reshape(gb.shape)
+    part = np.asarray(gb.part)
+    x = geom.to_world(np.asarray(gb.position_internal).reshape(-1, 3))[:, 0].reshape(gb.shape)
+    ground = part == 0
+    end = th + h / math.tan(e)  # the band th < x < end is in the fin's shadow
+    shadow = ground & (x > th + 2e-4) & (x < end - 2e-4)
+    lit = ground & ((x < -th - 2e-4) | (x > end + 2e-4))
+    assert shadow.sum() > 20 and lit.sum() > 1000
+    assert np.all(term[shadow] == 0), np.mean(term[shadow] == 0)
+    np.testing.assert_allclose(term[lit], float(s[2]), rtol=1e-6)
+    assert np.all(term[(part == 1) & (np.asarray(gb.normal)[..., 2] > 0.5)] > 0)  # the fin's top is lit
 
 
 # ---------------------------------------------------------------------------------------------

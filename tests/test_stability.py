@@ -40,7 +40,7 @@ from relightjax.irradiance import Surface, point_term, soft_sun_term, sun_cone_s
 from relightjax.lights import Lighting
 from relightjax.raster import rasterize
 from relightjax.relight import Relighter
-from relightjax.shadow import OFFSET_REL, OFFSET_ULPS, any_hit, occluded_directional
+from relightjax.shadow import OFFSET_ULPS, any_hit, occluded_directional_soa
 from scenes import box, box_on_plane, concat, look_at_camera, quad
 
 HARD = BakeOptions(sun_samples=1)
@@ -52,7 +52,7 @@ LN = Lighting.create(ambient=[0.3, 0.3, 0.35], suns=[([-0.9, 0.2, 0.6], [2.0, 1.
 
 _sun = jax.jit(sun_term, static_argnames=("shadows",))
 _point = jax.jit(point_term, static_argnames=("shadows",))
-_directional = jax.jit(occluded_directional)
+_directional = jax.jit(lambda p, d, g, *a: occluded_directional_soa(p.T, d, g, *a))
 _any_hit = jax.jit(any_hit)
 
 
@@ -380,9 +380,6 @@ def test_non_manifold_edge_is_watertight():
 # ---------------------------------------------------------------------------------------------
 
 SCALES = [(1e-3, 0.0), (1e4, 0.0), (1.0, 1e5)]
-_FLOAT32_LIGHT_POSITIONS = pytest.mark.xfail(strict=True, reason=(
-    "known limitation (issue 6, see test_irradiance.py): point-light positions are float32 world "
-    "coordinates recentred in float32 (bake.to_internal_points), so 1e5 m away a light is off by mm"))
 
 
 def scaled_relit(scale, offset, with_point):
@@ -392,10 +389,13 @@ def scaled_relit(scale, offset, with_point):
     albedo = np.random.default_rng(0).uniform(0.2, 0.8, size=(48, 64, 3)).astype(np.float32)
 
     def lighting(lt):  # the same irradiances at every scale: point intensities scale with r^2
+        # positions in float64 on the host, kept as a float32 pair (hi, lo) as Lighting.create does
+        p64 = np.asarray(lt.point_position, np.float64) * scale + offset
+        hi = p64.astype(np.float32)
         return Lighting(ambient=lt.ambient, sun_direction=lt.sun_direction, sun_irradiance=lt.sun_irradiance,
-                        sun_angular_diameter_deg=lt.sun_angular_diameter_deg,
-                        point_position=jnp.asarray(np.asarray(lt.point_position, np.float64) * scale + offset, jnp.float32),
-                        point_intensity=lt.point_intensity * np.float32(scale**2))
+                        sun_angular_diameter_deg=lt.sun_angular_diameter_deg, point_position=jnp.asarray(hi),
+                        point_intensity=lt.point_intensity * np.float32(scale**2),
+                        point_position_lo=jnp.asarray((p64 - hi).astype(np.float32)))
 
     points = [([1.5, -2.0, 1.8], [6.0, 6.0, 6.0])] if with_point else []
     lo = Lighting.create(ambient=[0.5, 0.6, 0.8], suns=[SUN_O], points=points)
@@ -405,10 +405,7 @@ def scaled_relit(scale, offset, with_point):
     return np.asarray(Relighter.build(photo.astype(np.float32), gb, geom, b)(lighting(ln)))
 
 
-@pytest.mark.parametrize("scale, offset, with_point",
-                         [(s, o, False) for s, o in SCALES]
-                         + [pytest.param(s, o, True, marks=_FLOAT32_LIGHT_POSITIONS) if o else (s, o, True)
-                            for s, o in SCALES])
+@pytest.mark.parametrize("scale, offset, with_point", [(s, o, w) for w in (False, True) for s, o in SCALES])
 def test_relit_image_is_the_same_at_any_scale_and_far_away(scale, offset, with_point):
     ref = scaled_relit(1.0, 0.0, with_point)
     out = scaled_relit(scale, offset, with_point)
@@ -465,8 +462,12 @@ class Float64Reference:
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         N = np.where(self.valid[:, None], n[np.maximum(self.tri, 0)], 0.0)
         self.N = np.where(np.sum(N * D, 1, keepdims=True) > 0, -N, N)
-        mag = np.max(np.abs((P - np.asarray(geom.centre)) / geom.scale), 1, keepdims=True)
-        self.P = P + (OFFSET_REL + OFFSET_ULPS * np.finfo(np.float32).eps * mag) * geom.scale * self.N
+        # the library's rule: OFFSET_ULPS float32 spacings of max(|p|, |own plane offset|) in
+        # the internal frame (its snap onto the own plane is a no-op for these exact hits)
+        mag = np.max(np.abs((P - np.asarray(geom.centre)) / geom.scale), 1)
+        w = np.abs(np.asarray(geom.plane, np.float64))[np.maximum(self.tri, 0)]
+        mag = np.maximum(mag, w)[:, None]
+        self.P = P + OFFSET_ULPS * np.finfo(np.float32).eps * mag * geom.scale * self.N
 
     def sun(self, s):
         s = unit(s)

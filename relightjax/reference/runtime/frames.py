@@ -54,20 +54,20 @@ def _soft_sun_scan(surf, dirs, geom):
 def _soft_frame_core(r, lighting, dirs, reuse):
     import jax.numpy as jnp
 
-    from ...bake import to_internal_points
+    from ...bake import point_light_internal
     from ...irradiance import combine, point_term
 
     H, W = r.shape
-    s = r.surf
+    s = r.samples  # padded to a multiple of relight.PAD, like every per-pixel array of r
     st = [r.sun_terms_o[k] if k >= 0 else _soft_sun_scan(s, dirs[i], r.geom) for i, k in enumerate(reuse)]
-    pt = [point_term(s, to_internal_points(r.geom, lighting.point_position[j]), r.geom)
+    pt = [point_term(s, point_light_internal(r.geom, lighting, j), r.geom)
           for j in range(lighting.num_points)]
     N = s.size
     st = jnp.stack(st) if st else jnp.zeros((0, N), jnp.float32)
     pt = jnp.stack(pt) if pt else jnp.zeros((0, N), jnp.float32)
     Ir = combine(lighting.ambient, r.sky, lighting.sun_irradiance, st, lighting.point_intensity, pt)
     relit = jnp.where(s.valid[None, :], r.albedo * Ir, r.photo)
-    return jnp.moveaxis(relit.reshape(3, H, W), 0, -1)
+    return jnp.moveaxis(relit[:, :H * W].reshape(3, H, W), 0, -1)
 
 
 def up_axis(x, k: int, axis: int):
