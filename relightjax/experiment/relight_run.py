@@ -97,7 +97,7 @@ def run(cfg: dict, path: str, open_run) -> None:
             Context(path).fail(f"specular.{part}", f"the scene's mesh has no part {part!r}; parts: {', '.join(names)}")
     if cfg["original"] == "given" and scene.lighting is None:
         Context(path).fail("original", "the scene has no 'lighting' block to use as the given original lighting "
-                        "(use original: fit or crude)")
+                           "(use original: fit or crude)")
 
     run_dir = open_run()
     H, W = scene.camera.height, scene.camera.width
