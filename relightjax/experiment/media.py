@@ -1,4 +1,7 @@
-"""Videos of a sweep's frames: an animated GIF (Pillow) and an MPEG-4 file (OpenCV's FFmpeg)."""
+"""Videos of a sweep's frames: an animated GIF (Pillow) and an MPEG-4 file (OpenCV's FFmpeg).
+
+Imports of io (colour-science: seconds) are inside the functions, so ``relightjax run`` answers a
+bad config before them."""
 
 from __future__ import annotations
 
@@ -8,7 +11,6 @@ import os
 import numpy as np
 
 from ..errors import SceneError
-from ..io import atomic_path
 
 
 def srgb8(frame) -> np.ndarray:
@@ -21,6 +23,8 @@ def srgb8(frame) -> np.ndarray:
 def write_gif(path: str, frames: list, fps: float):
     from PIL import Image
 
+    from ..io import atomic_path
+
     imgs = [Image.fromarray(srgb8(f)) for f in frames]
     with atomic_path(path) as tmp:
         imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=int(round(1000 / fps)),
@@ -31,6 +35,8 @@ def write_mp4(path: str, frames: list, fps: float):
     """MPEG-4 Part 2 (``mp4v``) through OpenCV's bundled FFmpeg. Odd sizes are padded to even by
     repeating the last row/column (common decoders expect even dimensions, as 4:2:0 chroma does)."""
     import cv2
+
+    from ..io import atomic_path
 
     H, W = frames[0].shape[:2]
     He, We = H + H % 2, W + W % 2
