@@ -30,12 +30,13 @@ FIGURES = ("fig3",)
 
 
 def bundled_scene(name: str) -> str:
-    """The ``scene.yaml`` of a packaged scene (``bundled:demo``)."""
-    from ..demo import demo_scene_path
+    """The ``scene.yaml`` of a packaged scene (``bundled:demo``; :func:`relightjax.demo.demo_scene_path`,
+    found without importing the demo's pipeline)."""
+    from importlib import resources
 
     if name != "demo":
         raise SceneError(f"unknown bundled scene {name!r} (available: demo)", key="scene")
-    return demo_scene_path()
+    return str(resources.files("relightjax") / "data" / "demo" / "scene.yaml")
 
 
 def run_name(d: dict, path: str, ctx: Context) -> str:
@@ -54,8 +55,6 @@ def resolve(raw: dict, path) -> dict:
     ``targets/NAME.yaml``, with its ground truth ``gt/NAME.exr`` where present); every lighting
     is validated. ``resolve_config(resolved) == resolved``.
     """
-    from ..scene import parse_lighting
-
     path = os.fspath(path)
     base = os.path.dirname(os.path.abspath(path))
     ctx = Context(path)
@@ -102,6 +101,8 @@ def resolve(raw: dict, path) -> dict:
     if not isinstance(targets, (list, tuple)):
         ctx.fail("targets", "expected a list of lightings (mappings), lighting file paths or 'bundle:NAME'")
     resolved_targets = []
+    if targets:
+        from ..scene import parse_lighting  # after the cheap checks: it loads colour-science and trimesh
     for i, t in enumerate(targets):
         key = f"targets[{i}]"
         if isinstance(t, str):
