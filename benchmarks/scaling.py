@@ -220,10 +220,17 @@ def room_check(frames: int, n: int = 91, mp: float = 1.0) -> dict:
             jax.block_until_ready(rasterize(geom, scene.camera).tri_id)
             ts.append(time.perf_counter() - t0)
         pairs = int(np.asarray(tile_pair_count(geom, scene.camera)).sum())
+        # before near-plane clipping, a triangle with a corner behind the camera plane was binned
+        # to every tile: counted here (rasterising that way would take pixels x triangles)
+        cam = scene.camera
+        z = (scene.mesh.vertices[scene.mesh.faces] - cam.center) @ np.asarray(cam.R)[2]
+        ntiles = -(-cam.width // 16) * -(-cam.height // 16)
+        behind = int(np.sum(np.any(z <= 0, 1)))
         res = bench_scene(scene, frames=frames, options=BakeOptions(sun_samples=1), cases=("sun_moved",))
         key = "inside" if inside else "outside"
         out[key] = {"triangles": int(scene.mesh.num_triangles), "pixels": res["pixels"],
-                    "rasterize_s": float(min(ts)), "tile_pairs": pairs,
+                    "rasterize_s": float(min(ts)), "tile_pairs": pairs, "triangles_behind_camera_plane": behind,
+                    "tile_pairs_before_clipping_at_least": behind * ntiles,
                     "frame_ms_sun_moved": res["frame_ms_sun_moved"], "bake_s": res["bake_s"]}
         log(f"  room, camera {key}: {out[key]['triangles']} triangles, rasterise {min(ts):.2f} s "
             f"({pairs} tile pairs), sun-moved frame {res['frame_ms_sun_moved']:.1f} ms")
