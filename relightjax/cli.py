@@ -357,10 +357,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    help="take the sun from the photo's EXIF time and GPS position (with --north/--up)")
     p.set_defaults(func=cmd_fit)
     registered = set()
+    wanted = {m for n, m, _, _ in _EXTERNAL if n == command}  # the module that registers `command`
     for name, module, register, help_line in _EXTERNAL:
         if name in sub.choices:  # registered with its sibling (calibrate and hdr share a module)
             continue
-        if command is None or command == name:
+        if command is None or module in wanted:
             if (module, register) not in registered:
                 registered.add((module, register))
                 getattr(importlib.import_module(module, __package__), register)(sub)
@@ -379,14 +380,15 @@ def _command_of(argv) -> str:
 
 
 _FOLDER_OUTPUTS = ("run",)  # external commands whose -o is a folder they create (demo checks its own)
+_FILE_OUTPUTS = ("calibrate", "hdr")  # external commands whose -o is a file
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser(_command_of(argv)).parse_args(argv)
     try:
-        if args.command in _FOLDER_OUTPUTS and getattr(args, "output", None):
-            check_output_folder(args.output, creates=True)
+        if args.command in _FOLDER_OUTPUTS + _FILE_OUTPUTS and getattr(args, "output", None):
+            check_output_folder(args.output, creates=args.command in _FOLDER_OUTPUTS)
         return args.func(args)
     except SceneError as e:
         print(f"relightjax: error: {e}", file=sys.stderr)

@@ -293,11 +293,14 @@ NODIR = [
     ("demo", ["demo", "-o", "{t}/nodir/out"]),
     ("run", ["run", os.path.join(os.path.dirname(__file__), "..", "configs", "paper_fig1.yaml"), "-o",
              "{t}/nodir/out"]),
+    ("calibrate", ["calibrate", "{b}/photo.exr", "--mesh", "{b}/scene.obj", "--markers", "{b}/m.yaml", "-o",
+                   "{t}/nodir/scene.yaml"]),
+    ("hdr", ["hdr", "{b}/photo.exr", "{b}/photo.exr", "-o", "{t}/nodir/photo.exr"]),
 ]
 
 
 def test_one_output_folder_rule_and_message(bundle, tmp_path, capfd):
-    # relight/fit name a file, demo/run a folder they create: the folder that holds the output
+    # relight/fit/calibrate/hdr name a file, demo/run a folder they create: the folder that holds the output
     # must exist, and each command says so in the same words
     msgs = []
     for _, argv in NODIR:
@@ -346,3 +349,11 @@ def test_progress_only_on_a_terminal(capsys, monkeypatch):
         bar.update(2)
     err = capsys.readouterr().err
     assert "baking" in err and "2/2" in err
+
+
+@pytest.mark.parametrize("command", ["demo", "relight", "fit", "run", "bench", "calibrate", "hdr", "view"])
+def test_every_command_builds_its_own_parser(command, capsys):
+    # main() builds only the command it runs (and its module's siblings: calibrate and hdr)
+    with pytest.raises(SystemExit) as e:
+        main([command, "--help"])
+    assert e.value.code == 0 and f"usage: relightjax {command}" in capsys.readouterr().out
