@@ -163,9 +163,8 @@ def point_added(base: Lighting, scene: Scene) -> Lighting:
 
 def scaled_scene(scene: Scene, megapixels: float, even: bool = True) -> Scene:
     """The same scene seen by the same camera at about ``megapixels`` MP (aspect ratio kept):
-    the focal lengths scaled by ``W' / W``, the principal point per axis so pixel centres map
-    exactly (``c' = (c + 0.5) s - 0.5``), and the photo (and its invalid mask) resized by
-    nearest neighbour. ``even``: round width and height to even numbers, as camera sensors do
+    the camera :meth:`~relightjax.camera.Camera.resized` (per axis, pixel edges onto pixel
+    edges), the photo (and its invalid mask) resized by nearest neighbour. ``even``: round width and height to even numbers, as camera sensors do
     (an odd pixel count makes XLA:CPU's shadow test 5-10x slower: ``docs/performance.md``)."""
     import cv2
 
@@ -175,16 +174,7 @@ def scaled_scene(scene: Scene, megapixels: float, even: bool = True) -> Scene:
     s = math.sqrt(megapixels * 1e6 / (cam.width * cam.height))
     q = 2 if even else 1
     W, H = max(q, q * round(cam.width * s / q)), max(q, q * round(cam.height * s / q))
-    sx, sy = W / cam.width, H / cam.height
-    K = np.array(cam.K, np.float64)
-    # one focal scale for both axes (rounding W and H separately would make square pixels
-    # non-square by ~1e-3); the principal point follows each axis exactly
-    K[0, 0] *= sx
-    K[0, 1] *= sx
-    K[1, 1] *= sx
-    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    camera = dataclasses.replace(cam, K=K, width=W, height=H)
+    camera = cam.resized(W, H)
     photo = cv2.resize(np.asarray(scene.photo, np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
     inval = cv2.resize(np.asarray(scene.photo_invalid, np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0
     return dataclasses.replace(scene, camera=camera, photo=photo, photo_invalid=inval)

@@ -57,6 +57,21 @@ class Camera:
         M = np.asarray(world_to_camera, np.float64)
         return Camera(K=K, R=M[:3, :3], t=M[:3, 3], width=width, height=height, dist=dist)
 
+    def resized(self, width: int, height: int) -> "Camera":
+        """The same camera seeing the same field on a ``width x height`` sensor (the image
+        resampled): per axis ``f' = f s``, ``c' = (c + 0.5) s - 0.5`` with ``s = W'/W`` (x:
+        ``fx``, the skew and ``cx``) or ``H'/H`` (y: ``fy``, ``cy``), so pixel edges map onto pixel
+        edges and centres stay at integer coordinates. The one rescaling rule of the package
+        (benchmarks, presets, the runtime grid, the calibration overlay)."""
+        W, H = int(width), int(height)
+        sx, sy = W / self.width, H / self.height
+        K = np.array(self.K, np.float64)
+        K[0, :2] *= sx
+        K[1, 1] *= sy
+        K[0, 2] = (self.K[0, 2] + 0.5) * sx - 0.5
+        K[1, 2] = (self.K[1, 2] + 0.5) * sy - 0.5
+        return dataclasses.replace(self, K=K, width=W, height=H)
+
     @property
     def world_to_camera(self) -> np.ndarray:
         M = np.eye(4)

@@ -35,6 +35,24 @@ def test_pixel_rays_reproject_to_pixel_centres(dist):
     assert err.max() < 0.01
 
 
+def test_resized_camera_maps_pixel_edges_onto_pixel_edges():
+    """A sensor resampled to W' x H' sees the same field: every world point lands at
+    ``(u + 0.5) W'/W - 0.5`` (and likewise in v) on the resized camera, per axis, also when the
+    two axes scale differently (rounding) and fx != fy, with the skew and distortion kept."""
+    cam = look_at_camera([5, -4, 3], [0, 0, 0.5], 640, 360, 520.0, fy=515.0, cx=301.7, cy=201.3,
+                         dist=DISTORTIONS[1])
+    cam = Camera(K=cam.K + np.array([[0, 0.7, 0], [0, 0, 0], [0, 0, 0]]), R=cam.R, t=cam.t, width=640, height=360,
+                 dist=cam.dist)
+    pts = np.random.default_rng(2).uniform(-2, 2, size=(500, 3))
+    rvec, _ = cv2.Rodrigues(cam.R)
+    for W, H in ((320, 180), (211, 119), (1280, 721)):
+        small = cam.resized(W, H)
+        assert (small.width, small.height) == (W, H)
+        a = cv2.projectPoints(pts, rvec, cam.t, cam.K, cam.dist)[0].reshape(-1, 2)
+        b = cv2.projectPoints(pts, rvec, small.t, small.K, small.dist)[0].reshape(-1, 2)
+        np.testing.assert_allclose(b, (a + 0.5) * [W / 640, H / 360] - 0.5, atol=1e-6)
+
+
 def test_calibrate_from_correspondences_recovers_pose():
     cam = look_at_camera([4, -3, 2.5], [0, 0, 0.3], 800, 600, 700.0, cx=410.0, cy=290.0)
     rng = np.random.default_rng(1)

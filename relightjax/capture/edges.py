@@ -80,9 +80,7 @@ def edge_table(vertices, faces, crease_deg: float = 20.0):
 
 def _scaled_camera(camera, max_pixels: float = None, size=None):
     """``camera`` reduced to about ``max_pixels`` (or to ``size = (w, h)``), pixel centres kept
-    at integer coordinates; returns ``(camera, (sx, sy))``."""
-    from ..camera import Camera
-
+    at integer coordinates (:meth:`~relightjax.camera.Camera.resized`); returns ``(camera, (sx, sy))``."""
     W, H = camera.width, camera.height
     if size is None:
         s = min(1.0, float(np.sqrt(max_pixels / (W * H))))
@@ -90,13 +88,7 @@ def _scaled_camera(camera, max_pixels: float = None, size=None):
     w, h = int(size[0]), int(size[1])
     if (w, h) == (W, H):
         return camera, (1.0, 1.0)
-    sx, sy = w / W, h / H
-    K = camera.K.copy()
-    K[0] *= sx
-    K[1] *= sy
-    K[0, 2] = (camera.K[0, 2] + 0.5) * sx - 0.5
-    K[1, 2] = (camera.K[1, 2] + 0.5) * sy - 0.5
-    return Camera(K=K, R=camera.R, t=camera.t, width=w, height=h, dist=camera.dist), (sx, sy)
+    return camera.resized(w, h), (w / W, h / H)
 
 
 def _depth_buffer(mesh, camera, raster_pixels: float, geom=None):

@@ -34,21 +34,13 @@ def _resize(img: np.ndarray, w: int, h: int) -> np.ndarray:
 
 
 def scale_scene(scene, s: float):
-    """The scene seen by a camera downscaled by ``s <= 1``: ``K`` scaled (pixel centres stay at
-    integer coordinates), the photo resized with ``cv2.INTER_AREA`` (masks: area > 1/2)."""
-    from ..camera import Camera
-
+    """The scene seen by a camera downscaled by ``s <= 1``: :meth:`~relightjax.camera.Camera.resized`
+    (pixel centres stay at integer coordinates), the photo resized with ``cv2.INTER_AREA`` (masks: area > 1/2)."""
     if s >= 1:
         return scene
     cam = scene.camera
     W, H = max(1, round(cam.width * s)), max(1, round(cam.height * s))
-    sx, sy = W / cam.width, H / cam.height
-    K = cam.K.copy()
-    K[0, :2] *= sx
-    K[1, 1] *= sy
-    K[0, 2] = sx * (cam.K[0, 2] + 0.5) - 0.5
-    K[1, 2] = sy * (cam.K[1, 2] + 0.5) - 0.5
-    camera = Camera(K=K, R=cam.R, t=cam.t, width=W, height=H, dist=cam.dist)
+    camera = cam.resized(W, H)
     photo = _resize(scene.photo, W, H).reshape(H, W, 3)
     invalid = _resize(scene.photo_invalid.astype(np.float32), W, H) > 0
     cal = scene.calibration

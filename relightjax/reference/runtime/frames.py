@@ -22,11 +22,7 @@ def scaled_scene(scene, k: int):
     cam = scene.camera
     if cam.width % k or cam.height % k:
         raise ValueError(f"resolution scale 1/{k} does not divide {cam.width}x{cam.height}")
-    K = np.array(cam.K, np.float64)
-    K[:2, :] /= k
-    K[0, 2] = (cam.K[0, 2] - (k - 1) / 2) / k
-    K[1, 2] = (cam.K[1, 2] - (k - 1) / 2) / k
-    camera = dataclasses.replace(cam, K=K, width=cam.width // k, height=cam.height // k)
+    camera = cam.resized(cam.width // k, cam.height // k)  # c' = (c + 0.5) / k - 0.5 = (c - (k - 1)/2) / k
     inval = box_down(np.asarray(scene.photo_invalid, np.float32), k) > 0
     return dataclasses.replace(scene, camera=camera, photo=box_down(scene.photo, k), photo_invalid=inval)
 
