@@ -8,14 +8,12 @@ reported with its family, and a known sun (time and place) fixes or constrains t
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax.numpy as jnp
 import numpy as np
 
 from ..calibrate import CardData, LightFit, NotIdentifiable, fit_lighting, hidden_sun
 from ..geometry import Geometry
-from ..irradiance import sun_term
 from ..lights import Lighting
 from . import diagnostics as dg
 
@@ -91,7 +89,7 @@ def card_direction_uncertainty(fit: LightFit, data: CardData, geom: Geometry) ->
     # needs many more clusters than its 8 parameters (16-pixel tiles gave ~20: degrees of spurious spread)
     tiles = np.tile(dg.tiles_of(np.asarray(data.pixels), CARD_TILE), 3)
     cov_sw, cov_cl = dg.sandwich_covariance(J, r, tiles)
-    # ravel order: log I_a (3), log E (3), t (2). The sandwich needs many clusters per parameter and
+    # the parameters by name (fit.param_index: t, la, ls). The sandwich needs many clusters per parameter and
     # a well-conditioned J^T J; on the reference cards it blew up where J^T J is nearly singular
     # (degrees to 1e5 degrees), so the reported noise part is the MAD-noise covariance times the
     # design effect of fully correlated residuals within a tile (pixels per tile), the sandwich
@@ -110,19 +108,14 @@ def card_direction_uncertainty(fit: LightFit, data: CardData, geom: Geometry) ->
     n_img[pix[:, 0], pix[:, 1]] = nrm
     e = 0.5 * float(dg.cast_edges(lit_img, facing, n_img).sum())  # both sides are marked
     cov_res = dg.resolution_covariance(flips, float(e)) if e > 0 else None
-    out = dg.direction_summary(cov[6:8, 6:8], cov_res, s)
+    out = dg.direction_summary(fit.block("t", cov=cov), cov_res, s)
     amb = np.asarray(fit.lighting.ambient, np.float64)
     E = np.asarray(fit.lighting.sun_irradiance[0], np.float64)
-    out.update(ambient_std=(amb * np.sqrt(np.maximum(np.diag(cov)[0:3], 0))).tolist(),
-               sun_std=(E * np.sqrt(np.maximum(np.diag(cov)[3:6], 0))).tolist(), edge_pixels=int(round(e)),
+    out.update(ambient_std=(amb * np.sqrt(np.maximum(np.diag(fit.block("la", cov=cov)), 0))).tolist(),
+               sun_std=(E * np.sqrt(np.maximum(np.diag(fit.block("ls", cov=cov)), 0))).tolist(), edge_pixels=int(round(e)),
                covariance_kind=f"MAD noise x design effect {deff:.1f}",
-               sun_std_sandwich_deg=float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov_sw[6:8, 6:8]).max(), 0.0)))))
+               sun_std_sandwich_deg=float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(fit.block("t", cov=cov_sw)).max(), 0.0)))))
     return out
-
-
-def _count_faces(data, geom, part_names):
-    face, names = dg.card_faces(data, geom, part_names)
-    return face, names
 
 
 def fit_card(data: CardData, geom: Geometry, init: Lighting | None = None, up=(0.0, 0.0, 1.0), part_names=None,

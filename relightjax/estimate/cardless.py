@@ -31,13 +31,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..calibrate import NotIdentifiable, hemisphere_grid
+from ..calibrate import NotIdentifiable
 from ..errors import SceneError
 from ..geometry import Geometry
 from ..accel import MIN_TRIANGLES
 from ..irradiance import Surface, sky_visibility, sun_term
 from ..lights import Lighting
 from ..raster import GBuffer
+from ..sampling import hemisphere_grid, spiral_cap
 from . import diagnostics
 
 __all__ = ["SceneSamples", "scene_samples", "search_sun", "sun_sky_ratio", "fit_scene_lighting", "SceneFit"]
@@ -151,19 +152,6 @@ def direction_costs(dirs: np.ndarray, samp: SceneSamples, geom: Geometry, batch:
     return np.concatenate(out)[: len(dirs)]
 
 
-def cap_grid(s, radius_deg: float, n: int) -> np.ndarray:
-    """``n`` directions spread over the cap of ``radius_deg`` around ``s`` (and ``s`` itself)."""
-    s = np.asarray(s, np.float64) / np.linalg.norm(s)
-    t1 = np.cross(s, [1.0, 0, 0] if abs(s[0]) < 0.9 else [0, 1.0, 0])
-    t1 /= np.linalg.norm(t1)
-    t2 = np.cross(s, t1)
-    k = np.arange(n) + 0.5
-    r = np.radians(radius_deg) * np.sqrt(k / n)
-    phi = k * math.pi * (3 - math.sqrt(5))
-    D = s + np.tan(r)[:, None] * (np.cos(phi)[:, None] * t1 + np.sin(phi)[:, None] * t2)
-    return np.concatenate([s[None], D / np.linalg.norm(D, axis=1, keepdims=True)])
-
-
 def _angle(a, b) -> float:
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0))))
@@ -179,7 +167,7 @@ def search_sun(coarse: SceneSamples, mid: SceneSamples, fine: SceneSamples, geom
     up = np.asarray(up, np.float64)
     if prior is not None:
         p_dir, p_std = np.asarray(prior[0], np.float64), float(prior[1])
-        dirs = cap_grid(p_dir, min(4 * p_std, 60.0), min(n_grid, 400)).astype(np.float32)
+        dirs = spiral_cap(p_dir, min(4 * p_std, 60.0), min(n_grid, 400)).astype(np.float32)
     else:
         dirs = hemisphere_grid(n_grid, up)
 
@@ -197,7 +185,7 @@ def search_sun(coarse: SceneSamples, mid: SceneSamples, fine: SceneSamples, geom
     for i in picked:
         s = dirs[i]
         for radius, samp in ((5.0, mid), (1.5, mid), (0.4, fine)):
-            D = cap_grid(s, radius, 63)
+            D = spiral_cap(s, radius, 63)
             cc = penal(D, direction_costs(D, samp, geom), samp.size)
             s, cs = D[int(np.argmin(cc))], float(np.min(cc))
         if cs < best_cost:
