@@ -23,6 +23,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import Geometry
+from .sampling import fibonacci_sphere, tangent_frame
 
 if TYPE_CHECKING:
     from .accel import ShadowIndex
@@ -168,9 +169,7 @@ def sun_cone_samples(direction, angular_diameter_deg: float, n: int, seed: int) 
     cos_t = 1 - u * (1 - math.cos(half))
     sin_t = np.sqrt(np.maximum(0, 1 - cos_t**2))
     phi = 2 * math.pi * v
-    t1 = np.cross(d, [1.0, 0, 0] if abs(d[0]) < 0.9 else [0, 1.0, 0])
-    t1 /= np.linalg.norm(t1)
-    t2 = np.cross(d, t1)
+    t1, t2 = tangent_frame(d)
     out = (cos_t[:, None] * d + sin_t[:, None] * (np.cos(phi)[:, None] * t1 + np.sin(phi)[:, None] * t2))
     return out.astype(np.float32)
 
@@ -178,11 +177,7 @@ def sun_cone_samples(direction, angular_diameter_deg: float, n: int, seed: int) 
 def sphere_directions(n: int, seed: int) -> np.ndarray:
     """``n`` unit directions (n, 3) evenly spread on the sphere: a Fibonacci lattice under a
     random rotation (seeded), so every bake with the same seed sees the same sky samples."""
-    k = np.arange(n) + 0.5
-    z = 1 - 2 * k / n
-    r = np.sqrt(np.maximum(0, 1 - z * z))
-    phi = k * math.pi * (3 - math.sqrt(5))
-    P = np.stack([r * np.cos(phi), r * np.sin(phi), z], 1)
+    P = fibonacci_sphere(n)
     q = np.random.default_rng(seed).normal(size=(3, 3))
     Q, _ = np.linalg.qr(q)
     return (P @ Q.T).astype(np.float32)

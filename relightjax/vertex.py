@@ -31,7 +31,7 @@ from .geometry import Geometry
 from .irradiance import Surface
 from .lights import Lighting
 from .raster import GBuffer
-from .relight import Relighter, _relight
+from .relight import Relighter
 
 _LUM = np.array([0.2126, 0.7152, 0.0722], np.float32)
 
@@ -64,7 +64,7 @@ class VertexRelighter(eqx.Module):
 
 @eqx.filter_jit
 def _vertex_relight(vr: VertexRelighter, lighting: Lighting):
-    ratio_v = _relight(vr.inner, lighting, False).reshape(-1, 3)  # inner photo is 1: A = 1/I_o
+    ratio_v = vr.inner(lighting).reshape(-1, 3)  # inner photo is 1: A = 1/I_o
     ratio = jnp.einsum("hwk,hwkc->hwc", vr.weight, ratio_v[vr.vertex])
     return jnp.where(vr.valid[..., None], vr.photo * ratio, vr.photo)
 
