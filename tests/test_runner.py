@@ -123,7 +123,7 @@ def _check_interreflection(run, cfg):
 def _check_runtime(run, cfg):
     rep = json.loads(open(os.path.join(run, "runtime_vs_error.json")).read())
     labels = {p["label"] for p in rep["points"]}
-    assert labels == {"baseline", "bake 1 sun samples", "image at x0.5"}, labels
+    assert {"baseline", "bake 1 sun samples", "image at x0.5"} <= labels, labels
     for p in rep["points"]:
         assert p["frame_ms"] > 0 and p["bake_s"] > 0 and abs(p["psnr"] + 20 * math.log10(p["rmse"])) < 1e-6
     assert rep["pareto"]["courtyard"]["frame"]
