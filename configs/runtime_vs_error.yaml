@@ -31,11 +31,14 @@ grid:
 scenes:
   courtyard:
     # the ground is two 24 m triangles: it needs a few uniform levels before refining
-    grid: {per_vertex: [[3, 5], [4, 6], [5, 7]]}
+    grid: {per_vertex: [[3, 5], [4, 6], [5, 7]], interreflection_patches: [512, 2048]}
   room:
     # two point lamps, no sun: the sun-sample and soft-sun families do not apply. A closed
     # room sees no sky: sky occlusion zeroes the ambient that stands for its interreflection
-    grid: {per_vertex: [[2, 4], [3, 5], [4, 6]], bake_sky_samples: [16]}
+    grid: {per_vertex: [[2, 4], [3, 5], [4, 6]], bake_sky_samples: [16],
+           # interreflection on (relightjax.transport) at these patch counts: the accuracy the
+           # patch count buys against its precompute and frame time
+           interreflection_patches: [256, 512, 1024, 2048, 4096]}
   clutter:
     # 24,148 triangles: the shadow test goes through relightjax.accel's index (pixels only; the
     # per-vertex samples get none), so bakes and frames cost seconds, not minutes. The per-vertex
@@ -68,5 +71,6 @@ small:   # --small: 80x60, 16 spp, Mitsuba scalar_rgb (no LLVM), the courtyard o
     ratio_upsampled: [0.5]
     frame_soft_sun: [4]
     bake_sky_samples: [8]
+    interreflection_patches: [64]
   scenes:
     courtyard: {}

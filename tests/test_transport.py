@@ -4,7 +4,6 @@ radiosity that the interreflection mode is built on.
 Tolerances: form factors are Monte Carlo fractions of N rays, standard error sqrt(F(1-F)/N);
 every bound below is at least 5 of those. The rest are float32 identities of the model."""
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -360,14 +359,18 @@ def test_demo_old_shadow_ghost_shrinks():
     """The bundled demo's box shadow under the original sun, lit under `sun_moved`: the paper's
     model takes the brick wall's bounce light that lit it for albedo and paints a ghost there.
     Measured against the bundle's Mitsuba truth on that crop. The issue's target is the crop
-    within 2 dB of the rest of the image; today's gap is ~10 dB (docs/interreflection.md,
-    Limits), so this asserts what is reached: auto turns the mode on, the crop gains >= 6 dB
-    over the paper's model, and the gap is <= 12 dB (it was 17 dB)."""
+    within 2 dB of the rest of the image; that is out of reach of any ratio on this bundle:
+    with a second Mitsuba render of the photo and the truth (experiments/demo_ghost.py), a
+    relighting without any bias would reach 41.3 dB on the crop and 48.7 dB elsewhere (a
+    7.4 dB gap: the ratio multiplies the 256-spp photo's noise by I_r / I_o ~ 4 there).
+    Measured: 34.0 against 44.5 dB (gap 10.4; 58% of the crop's error on its one-pixel rim of
+    penumbra and edge pixels). So this asserts what is reached: auto turns the mode on, the
+    crop gains >= 6 dB over the paper's model, and the gap is <= 12 dB (it was 17 dB)."""
     from relightjax.demo import demo_scene_path
     from relightjax.io import read_image
-    from relightjax.irradiance import sun_term
     from relightjax.metrics import psnr_srgb
     from relightjax.pipeline import prepare
+    from relightjax.reference.demo_ghost import ghost_mask
     from relightjax.scene import load_lighting, load_scene
     import os
 
@@ -378,12 +381,8 @@ def test_demo_old_shadow_ghost_shrinks():
     res = {}
     for mode in ("off", "auto"):
         p = prepare(sc, interreflection=mode)
-        H, W = p.gbuffer.shape
         valid = np.asarray(p.gbuffer.valid)
-        cos_o = np.maximum(np.asarray(p.gbuffer.normal) @ np.asarray(sc.lighting.sun_direction[0]), 0)
-        old = np.asarray(p.bake.sun_terms[0])
-        new = np.asarray(sun_term(p.relighter.surf, lt.sun_direction[0], p.geometry)).reshape(H, W)
-        ghost = valid & (cos_o > 0.2) & (old < 0.05 * cos_o) & (new > 0.2)
+        ghost = ghost_mask(p, sc, lt)
         assert ghost.sum() > 1000
         out = np.asarray(p.relighter(lt))
         res[mode] = (psnr_srgb(out, gt, ghost), psnr_srgb(out, gt, valid & ~ghost), p.interreflection["on"])

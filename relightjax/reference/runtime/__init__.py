@@ -16,7 +16,9 @@ baseline (per pixel, full resolution, hard sun in the frame, constant ambient):
 - ``ratio_upsampled``: the G-buffer, bake and ratio at 1/k, the ratio upsampled bilinearly in the
   frame and applied to the full-resolution photo (the per-vertex idea in image space);
 - ``frame_soft_sun``: the new sun drawn soft in the frame (K disc samples) instead of hard;
-- ``bake_sky_samples``: sky occlusion in the bake (N directions) instead of the constant ambient.
+- ``bake_sky_samples``: sky occlusion in the bake (N directions) instead of the constant ambient;
+- ``interreflection_patches``: multi-bounce indirect light (:mod:`relightjax.transport`, mode
+  ``on``) with M patches; its precompute counts as bake time.
 
 Every point has a *bake time* (offline, once per photo: geometry, G-buffer, bake and Relighter
 build for per pixel; geometry, G-buffer and the per-vertex build for per vertex) and a *per-frame

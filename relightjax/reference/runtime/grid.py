@@ -58,7 +58,7 @@ def point_specs(s: dict) -> list:
     """``[(family, knob, config)]``: the baseline, then one knob at a time."""
     b, g = s["base"], s["grid"]
     base = {"method": "pixel", "scale": 1.0, "sun_samples": int(b["sun_samples"]), "sky_samples": int(b["sky_samples"]),
-            "frame_sun_samples": 1, "levels": None}
+            "frame_sun_samples": 1, "levels": None, "patches": 0}
     specs = [("baseline", None, base)]
     specs += [("bake_sun_samples", int(n), dict(base, sun_samples=int(n))) for n in g["bake_sun_samples"] or []]
     specs += [("per_vertex", list(map(int, lv)), dict(base, method="vertex", levels=list(map(int, lv)),
@@ -69,6 +69,8 @@ def point_specs(s: dict) -> list:
               for f in g["ratio_upsampled"] or [] if float(f) != 1.0]
     specs += [("frame_soft_sun", int(n), dict(base, frame_sun_samples=int(n))) for n in g["frame_soft_sun"] or []]
     specs += [("bake_sky_samples", int(n), dict(base, sky_samples=int(n))) for n in g["bake_sky_samples"] or []]
+    specs += [("interreflection_patches", int(n), dict(base, patches=int(n)))
+              for n in g.get("interreflection_patches") or []]
     return specs
 
 
@@ -76,7 +78,8 @@ def point_key(c: dict) -> str:
     if c["method"] == "vertex":
         return f"vertex L{c['levels'][0]}-{c['levels'][1]} S{c['sun_samples']}"
     return (f"{'ratio-up' if c['method'] == 'ratio_up' else 'pixel'} x{c['scale']:g} S{c['sun_samples']} sky{c['sky_samples']} "
-            + ("hard" if c["frame_sun_samples"] <= 1 else f"soft{c['frame_sun_samples']}"))
+            + ("hard" if c["frame_sun_samples"] <= 1 else f"soft{c['frame_sun_samples']}")
+            + (f" ir{c['patches']}" if c.get("patches") else ""))
 
 
 def _label(family, knob, c) -> str:
@@ -87,7 +90,8 @@ def _label(family, knob, c) -> str:
     return {"bake_sun_samples": f"bake {knob} sun samples", "resolution": f"image at x{knob:g}",
             "ratio_upsampled": f"ratio at x{knob:g}, upsampled",
             "frame_soft_sun": f"soft sun in the frame, {knob} samples",
-            "bake_sky_samples": f"bake {knob} sky samples"}[family]
+            "bake_sky_samples": f"bake {knob} sky samples",
+            "interreflection_patches": f"interreflection, {knob} patches"}[family]
 
 
 def _applicable(family, knob, desc_suns: int) -> bool:
@@ -100,6 +104,7 @@ def evaluate_scene(name: str, bundle_dir: str, s: dict, cfg: dict, log=print) ->
     from ...pipeline import geometry_of, prepare
     from ...raster import rasterize
     from ...scene import load_lighting, load_scene
+    from ...transport import TransportOptions
     from ...vertex import build_vertex_relighter
 
     d = bundle_dir
@@ -129,8 +134,8 @@ def evaluate_scene(name: str, bundle_dir: str, s: dict, cfg: dict, log=print) ->
         out = fn()
         return out, time.perf_counter() - t0, cold, True
 
-    def get_prep(k, S, sky):
-        key = (k, S, sky)
+    def get_prep(k, S, sky, patches=0):
+        key = (k, S, sky, patches)
         if key not in preps:
             sc = scaled_scene(scene, k)
             if k not in warmed:
@@ -140,7 +145,11 @@ def evaluate_scene(name: str, bundle_dir: str, s: dict, cfg: dict, log=print) ->
                 jax.block_until_ready(prepare(sc, options=BakeOptions(sun_samples=1, sky_samples=0), interreflection="off").relighter.albedo)
 
             def run():
-                p = prepare(sc, options=BakeOptions(sun_samples=S, sky_samples=sky, seed=int(s["base"]["seed"])), interreflection="off")
+                # patches > 0: interreflection on with that many patches (its precompute is
+                # part of the bake time); otherwise the paper's direct model
+                ir = {"interreflection": "on", "transport_options": TransportOptions(patches=patches)} if patches else \
+                    {"interreflection": "off"}
+                p = prepare(sc, options=BakeOptions(sun_samples=S, sky_samples=sky, seed=int(s["base"]["seed"])), **ir)
                 jax.block_until_ready((p.relighter.albedo, p.relighter.sun_terms_o, p.relighter.sky))
                 return p
 
@@ -174,7 +183,7 @@ def evaluate_scene(name: str, bundle_dir: str, s: dict, cfg: dict, log=print) ->
             n_samples = sc.camera.width * sc.camera.height
             fkey = ("ratio_up", k)
         elif c["method"] == "pixel":
-            sc, prep, bt = get_prep(k, c["sun_samples"], c["sky_samples"])
+            sc, prep, bt = get_prep(k, c["sun_samples"], c["sky_samples"], c["patches"])
             r, valid = prep.relighter, np.asarray(prep.gbuffer.valid)
             if c["frame_sun_samples"] <= 1:
                 frame = lambda lt, r=r: r(lt)
@@ -182,7 +191,7 @@ def evaluate_scene(name: str, bundle_dir: str, s: dict, cfg: dict, log=print) ->
                 frame = lambda lt, r=r, n=c["frame_sun_samples"]: soft_frame(r, lt, n, int(s["base"]["seed"]))
             width, height, verts = sc.camera.width, sc.camera.height, None
             n_samples = width * height
-            fkey = ("pixel", k, c["frame_sun_samples"])
+            fkey = ("pixel", k, c["frame_sun_samples"], c["patches"])
         else:
             _, prep, _ = get_prep(1, int(s["base"]["sun_samples"]), int(s["base"]["sky_samples"]))
             lo, hi = c["levels"]

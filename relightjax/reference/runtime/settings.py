@@ -7,13 +7,14 @@ from ..common import load_settings, merge
 
 BEGIN, END = "<!-- runtime-vs-error:begin -->", "<!-- runtime-vs-error:end -->"
 FAMILIES = ("bake_sun_samples", "per_vertex", "resolution", "ratio_upsampled", "frame_soft_sun",
-            "bake_sky_samples")
+            "bake_sky_samples", "interreflection_patches")
 FAMILY_LABEL = {"baseline": "baseline (per pixel)", "bake_sun_samples": "bake sun samples",
                 "per_vertex": "per vertex (levels)", "resolution": "image at lower resolution (scale)",
                 "ratio_upsampled": "ratio at lower resolution, upsampled (scale)",
-                "frame_soft_sun": "soft sun in the frame (samples)", "bake_sky_samples": "bake sky samples"}
+                "frame_soft_sun": "soft sun in the frame (samples)", "bake_sky_samples": "bake sky samples",
+                "interreflection_patches": "interreflection on (patches)"}
 MARKERS = {"baseline": "*", "bake_sun_samples": "o", "per_vertex": "s", "resolution": "^", "ratio_upsampled": "P",
-           "frame_soft_sun": "D", "bake_sky_samples": "v"}
+           "frame_soft_sun": "D", "bake_sky_samples": "v", "interreflection_patches": "X"}
 
 DEFAULTS = {
     # Mitsuba bundles (relightjax.reference.accuracy): the same settings as configs/accuracy.yaml
@@ -32,7 +33,9 @@ DEFAULTS = {
     "grid": {"bake_sun_samples": [1, 4, 16, 64, 256], "per_vertex": [[2, 4], [3, 5], [4, 6]],
              "vertex_tol": 0.05, "vertex_sun_samples": None, "resolution": [0.25, 0.5, 1.0],
              "ratio_upsampled": [0.25, 0.5],
-             "frame_soft_sun": [4, 16], "bake_sky_samples": [16, 64]},
+             "frame_soft_sun": [4, 16], "bake_sky_samples": [16, 64],
+             # interreflection on (relightjax.transport) with this many patches; [] = not swept
+             "interreflection_patches": []},
     "scenes": {"courtyard": {}, "clutter": {}},
     "small": {},
 }
