@@ -14,7 +14,8 @@ On one scene and one sun-moved frame (the scene's sun turned 20 degrees, see
 (iii) NumPy: Moller-Trumbore any-hit, a Python loop over triangles, vectorised over the pixels
       (float32, chunks of 2^16 pixels); per-triangle constants of the common direction hoisted;
       extrapolated linearly from the first triangles when the whole would take > 20 s;
-(iv)  Mitsuba 3 ``direct`` integrator, 1 spp, llvm variant (skipped if it does not work here),
+(iv)  Mitsuba 3 ``Scene.ray_test`` on exactly our shadow rays (shadow rays alone), and its
+      ``direct`` integrator, 1 spp, llvm variant (skipped if it does not work here),
       rendering the hard-shadow irradiance of a white copy of the scene (a ``directional``
       emitter + ``constant`` sky) at the same resolution: camera rays included, i.e. the whole
       frame; ``mi.render`` timed after a warm-up, ``dr.eval`` + ``dr.sync_thread``;
@@ -257,6 +258,45 @@ def mitsuba_peer(scene, lighting, r, occ_ours, frames):
             "mean_irradiance_ratio_mitsuba_over_ours": float(full[valid].mean() / ours_full[valid].mean())}
 
 
+def mitsuba_ray_test_peer(r, d, valid, occ_ours, frames):
+    """Mitsuba 3 ``Scene.ray_test`` (llvm variant, its own BVH) on exactly our shadow rays: the
+    triangles of our internal frame, our offset origins of the pixels that face the sun, the
+    sun direction; shadow rays alone, like the Embree rows. ``ray_test`` cannot skip a ray's own
+    triangle, so the agreement with ours is reported (our offsets are a few float32 spacings)."""
+    from relightjax.reference import mitsuba as rm
+
+    variant = rm.pick_variant()
+    if not variant.startswith("llvm"):
+        return {"skipped": f"llvm_ad_rgb does not work here (would be {variant})"}
+    import drjit as dr
+    import mitsuba as mi
+
+    g = r.geom
+    V = np.stack([np.asarray(g.v0), np.asarray(g.v1), np.asarray(g.v2)], 1).reshape(-1, 3)
+    m = mi.Mesh("ours", vertex_count=len(V), face_count=len(V) // 3, has_vertex_normals=False)
+    params = mi.traverse(m)
+    params["vertex_positions"] = dr.ravel(mi.Point3f(V.T.astype(np.float32)))
+    params["faces"] = dr.ravel(mi.Vector3u(np.arange(len(V), dtype=np.uint32).reshape(-1, 3).T))
+    params.update()
+    t0 = time.perf_counter()
+    sc = mi.load_dict({"type": "scene", "ours": m})
+    build_s = time.perf_counter() - t0
+    O = np.ascontiguousarray(np.asarray(r.surf.position).T[valid], np.float32)
+    ray = mi.Ray3f(mi.Point3f(O.T), mi.Vector3f(np.broadcast_to(np.asarray(d, np.float32)[:, None], O.T.shape).copy()))
+
+    def run():
+        hit = sc.ray_test(ray)
+        dr.eval(hit)
+        dr.sync_thread()
+        return hit
+
+    hit = np.asarray(run(), bool)
+    t = time_calls(run, max(3, min(frames, 10)), warmup=1)
+    return {"variant": variant, "bvh_build_s": build_s, "rays": int(len(O)), **t,
+            "threads": "Dr.Jit's LLVM backend: a thread pool over every core",
+            "agreement_with_ours": float(np.mean(hit == occ_ours[valid]))}
+
+
 # ----------------------------------------------------------------------------- (v) bandwidth
 def copy_bandwidth(nbytes: int, reps: int = 10) -> dict:
     """GB/s of a copy of ``nbytes`` (read + write counted: 2 * nbytes per copy): ``jax`` (jitted
@@ -336,6 +376,14 @@ def run_peers(args) -> dict:
     else:
         out["mitsuba"] = mitsuba_peer(scene, moved, r, occ, args.frames)
         log(f"mitsuba: {out['mitsuba'].get('median_ms', out['mitsuba'].get('skipped'))}")
+    if args.no_mitsuba:
+        out["mitsuba_ray_test"] = {"skipped": "--no-mitsuba"}
+    else:
+        out["mitsuba_ray_test"] = mitsuba_ray_test_peer(r, d, valid, occ, args.frames)
+        log(f"mitsuba ray_test: {out['mitsuba_ray_test'].get('median_ms', out['mitsuba_ray_test'].get('skipped'))}")
+    out["threads"] = {"ours": f"XLA:CPU, {os.cpu_count()} cores", "embree_intersects_any": "trimesh: one thread",
+                      "embree_occluded_direct": "embreex run(): one thread", "numpy": "one thread",
+                      "mitsuba": "Dr.Jit LLVM thread pool, every core"}
     N = r.surf.size
     fb = frame_bytes(N, base.num_suns, base.num_points)
     bw_frame = copy_bandwidth(fb["minimal_bytes"])
@@ -367,6 +415,12 @@ def run_peers(args) -> dict:
                                                          / out["bandwidth_floor"]["floor_ms"])
     if "median_ms" in out["mitsuba"]:
         ratios["mitsuba_over_ours_frame"] = out["mitsuba"]["median_ms"] / ours_frame
+    if "median_ms" in out["mitsuba_ray_test"]:
+        ratios["mitsuba_ray_test_over_ours_shadow"] = out["mitsuba_ray_test"]["median_ms"] / ours_sh
+    # the single-threaded peers against ours per core (ours uses every core)
+    cores = os.cpu_count() or 1
+    ratios["embree_occluded_direct_over_ours_shadow_per_core"] = (
+        out["embree"]["occluded_direct"]["median_ms"] / (ours_sh * cores))
     out["ratios_peer_over_ours"] = ratios
     out["machine"] = machine_info()
     out["command"] = " ".join([os.path.basename(sys.executable)] + sys.argv)
@@ -393,6 +447,9 @@ def print_table(o: dict, file=sys.stdout) -> None:
     if "median_ms" in o["mitsuba"]:
         rows.append(("Mitsuba 3 direct 1 spp (whole frame)", o["mitsuba"]["median_ms"],
                      o["ratios_peer_over_ours"]["mitsuba_over_ours_frame"]))
+    if "median_ms" in o.get("mitsuba_ray_test", {}):
+        rows.append(("Mitsuba 3 ray_test (shadow rays alone)", o["mitsuba_ray_test"]["median_ms"],
+                     o["ratios_peer_over_ours"]["mitsuba_ray_test_over_ours_shadow"]))
     bf = o["bandwidth_floor"]
     rows.append(("bandwidth floor, intensity-only frame", bf["floor_ms"],
                  1 / o["ratios_peer_over_ours"]["intensity_only_over_floor"]))
