@@ -256,3 +256,20 @@ def test_odd_sized_image_is_stored_padded_and_relights_the_same(clutter, use_ind
     want = np.asarray(r.albedo)[:, :N].T.reshape(gb.shape + (3,)) * Ir.T.reshape(gb.shape + (3,))
     np.testing.assert_allclose(got[valid], want[valid], rtol=1e-6, atol=1e-7)
     np.testing.assert_array_equal(got[~valid], photo[~valid])
+
+
+def test_bisected_tile_packets_equal_brute_force_bit_for_bit(clutter, monkeypatch):
+    """accel.SPLIT_LEVELS (tiles cut along their largest 3D extent, benchmarks/packets.py) only
+    regroups the samples: the same bits as brute force, sun and point light."""
+    import relightjax.accel as accel
+
+    geom, gb, surf = clutter
+    monkeypatch.setattr(accel, "SPLIT_LEVELS", 2)
+    idx_surf = surf.with_index(geom, gb.shape, force=True)
+    assert idx_surf.index.pvalid.shape[1] == accel.PT * accel.PT // 4
+    for e, a in ((25.0, 135.0), (60.0, 10.0)):
+        e, a = np.radians(e), np.radians(a)
+        d = jnp.asarray(unit([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)]))
+        np.testing.assert_array_equal(np.asarray(_sun(idx_surf, d, geom)), np.asarray(_sun(surf, d, geom)))
+    L = jnp.asarray(geom.to_internal(np.array([2.0, -1.0, 0.4])))
+    np.testing.assert_array_equal(np.asarray(_point(idx_surf, L, geom)), np.asarray(_point(surf, L, geom)))
