@@ -9,7 +9,10 @@ triangles near the ray`` with two static groupings and one per-frame cull:
   size classes (so a ground quad never shares a block with small triangles) and cut into
   blocks of :data:`TB`; blocks are grouped into superblocks of :data:`SB` blocks.
 - *Point packets* (built once): the surface samples in screen tiles of ``PT x PT`` pixels (or
-  runs of consecutive samples), padded with invalid samples.
+  runs of consecutive samples), padded with invalid samples; with :data:`SPLIT_LEVELS` > 0 each
+  tile is bisected that many times along its samples' largest 3D extent (a tile across a depth
+  discontinuity becomes a near and a far packet; off by default: ``benchmarks/packets.py``
+  measured 0.49-1.02x the time at 102k triangles under load, not a clear win).
 - *Per frame*, for a direction ``d``: every block's box in light space (the plane normal to
   ``d``) and its highest corner along ``d``, every packet's light-space box and lowest point
   along ``d`` over its *active* samples (valid and facing the light: samples facing away get
