@@ -4,10 +4,15 @@ import sys
 # the tests import shared analytic scenes from tests/scenes.py
 sys.path.insert(0, os.path.dirname(__file__))
 
+import jax
 import pytest
 from ci_reference import pytest_make_collect_report, pytest_runtest_makereport  # noqa: F401 - hooks
 
 pytest_plugins = ["pytester"]
+
+# strict dtype promotion (STYLE.md, as in equinox/optimistix): an op mixing float32 with int or
+# bool arrays raises instead of promoting silently; Python scalars stay weakly typed
+jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
 def pytest_addoption(parser):

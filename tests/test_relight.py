@@ -214,3 +214,9 @@ def test_non_finite_light_parameter_is_an_error_whatever_the_original(world, ori
     if field == "sun_direction" and value != value:  # and inside a caller's own jit (once is enough)
         with pytest.raises(Exception, match="NaN or Inf"):
             jax.block_until_ready(jax.jit(lambda lt: r.irradiance(lt))(bad))
+
+
+def test_session_runs_with_strict_dtype_promotion():
+    # conftest.py: mixing float32 with int arrays must raise in the tests, not promote silently
+    with pytest.raises(Exception, match="implicit dtype promotion"):
+        jnp.ones(3, jnp.float32) * jnp.arange(3)
