@@ -108,6 +108,25 @@ def test_device_gather_equals_the_reference_gather(closed_room):
     np.testing.assert_allclose(got, tp._gather_np(lay, B), rtol=1e-5, atol=1e-6)
 
 
+def test_compressed_links_sum_to_the_mean_over_rays():
+    """compress_links: each gather point's distinct hit patches with their shares of its rays
+    (escaped rays, index M, dropped) give exactly the mean over its rays of the exitance they
+    hit, for points that hit 0 to K patches."""
+    rng = np.random.default_rng(3)
+    M, K = 50, 16
+    links = rng.integers(0, M + 1, (300, K))
+    links[:20] = M  # every ray escaped
+    links[20:40] = links[20:40, :1]  # one patch
+    B = np.concatenate([rng.uniform(0, 1, (M, 3)), np.zeros((1, 3))])
+    want = B[links].mean(1)
+    perm, idx, w = tp.compress_links(links, M)
+    assert sorted(perm) == list(range(300))
+    got = np.concatenate([np.einsum("nu,nuc->nc", wb, B[ib]) for ib, wb in zip(idx, w)])
+    np.testing.assert_allclose(got, want[perm], rtol=1e-6, atol=1e-7)
+    widths = [ib.shape[1] for ib in idx]
+    assert widths == sorted(widths) and max(widths) <= K
+
+
 def test_closed_room_is_a_furnace(closed_room):
     """Every ray hits a wall, so F's rows sum to 1 and a uniform direct irradiance D on walls of
     reflectance rho gives exitance B = rho D / (1 - rho) (the geometric series of bounces) and

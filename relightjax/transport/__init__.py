@@ -47,7 +47,7 @@ operator, the ``auto`` rule), :mod:`.device` (the per-frame transport), :mod:`.p
 
 from __future__ import annotations
 
-from .device import Indirect, Transport, combine_indirect, device_transport, light_weights, sample_unit_terms
+from .device import Indirect, Transport, combine_indirect, compress_links, device_transport, light_weights, sample_unit_terms
 from .layout import Layout, build_layout
 from .options import AUTO_MIN_SHARE, AUTO_MIN_SLOPE, MODES, PROBE, TransportOptions, gather_stride_for, patch_count
 from .precompute import build
@@ -58,5 +58,5 @@ from ..irradiance import Surface
 
 __all__ = ["AUTO_MIN_SHARE", "AUTO_MIN_SLOPE", "MODES", "PROBE", "Estimate", "Indirect", "Layout", "NumericalError",
            "RayCaster", "Surface", "Transport", "TransportOptions", "bounce_slope", "build", "build_layout",
-           "combine_indirect", "decide", "device_transport", "estimate", "gather_stride_for", "light_weights",
+           "combine_indirect", "compress_links", "decide", "device_transport", "estimate", "gather_stride_for", "light_weights",
            "offset_origins", "operator", "patch_count", "sample_unit_terms", "_gather_np", "_solve_exitance"]

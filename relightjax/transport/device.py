@@ -27,7 +27,10 @@ class Transport(eqx.Module):
     ``samples``: the sub-samples as a shadow-ray :class:`~relightjax.irradiance.Surface`;
     ``sample_patch (S,)``; ``sample_weight (S,)``; ``sky (M,)`` patch sky visibility;
     ``op (3, M, M)`` the multi-bounce operator ``(I - rho F)^-1 rho`` per channel;
-    ``links (Ng, K)`` (``M``: escaped); ``smooth_idx/smooth_w (Ng, 9)`` the grid filter;
+    ``link_idx``, ``link_w``: each gather point's hit patches and their shares of its ``K`` rays
+    (escaped rays dropped), in buckets of equal width (:func:`compress_links`: points sorted by
+    how many patches their rays hit, so a point pays for what it hit, not for ``K``);
+    ``smooth_idx/smooth_w (Ng, 9)`` the grid filter;
     ``up_idx (4, N)``, ``up_w (4, N)`` pixel interpolation;
     ``reflectance (3, M)`` the patches' estimated reflectance."""
 
@@ -36,7 +39,8 @@ class Transport(eqx.Module):
     sample_weight: Float[Array, " S"]
     sky: Float[Array, " M"]
     op: Float[Array, "3 M M"]
-    links: Int[Array, "Ng K"]
+    link_idx: tuple
+    link_w: tuple
     smooth_idx: Int[Array, "Ng 9"]
     smooth_w: Float[Array, "Ng 9"]
     up_idx: Int[Array, "4 N"]
@@ -61,8 +65,8 @@ class Transport(eqx.Module):
         """Indirect irradiance at the pixels from patch exitance ``B``: the mean exitance that
         each gather point's rays hit, interpolated to the pixels."""
         # rows of 3 channels: gathering whole rows ran 2x faster than per-channel gathers
-        Bz = jnp.concatenate([B.T, jnp.zeros((1, 3), B.dtype)], 0)  # (M + 1, 3), row M: escaped
-        Eg = jnp.mean(Bz[self.links], axis=1)  # (Ng, 3)
+        Bt = B.T  # (M, 3)
+        Eg = jnp.concatenate([jnp.einsum("nu,nuc->nc", w, Bt[i]) for i, w in zip(self.link_idx, self.link_w)], 0)
         Eg = jnp.einsum("nj,njc->nc", self.smooth_w, Eg[self.smooth_idx])  # the grid filter
         out = self.up_w[0][:, None] * Eg[self.up_idx[0]]
         for j in range(1, 4):
@@ -91,14 +95,54 @@ def sample_unit_terms(samples: Surface, sample_patch, sample_weight, sky, geom: 
     return np.stack(rows).astype(np.float64)
 
 
-def device_transport(lay: Layout, rho: np.ndarray) -> Transport:
-    """The per-frame :class:`Transport` for a layout and patch reflectances ``(M, 3)``."""
-    samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
+def compress_links(links: np.ndarray, M: int):
+    """Each gather point's rays ``links (Ng, K)`` (``M``: escaped) as its distinct hit patches
+    with their shares of the ``K`` rays, the points sorted by that count into buckets of width
+    1, 2, 4, ... (padding: patch 0, share 0). Returns ``(perm (Ng,), idx, w)``: ``perm[j]`` the
+    original point at position ``j`` of the bucketed order, ``idx``/``w`` tuples of
+    ``(n_b, width_b)`` arrays. On the bundled demo the points hit 17 patches on average of 64
+    rays (35 at most), on the 10k-triangle spheres 3.1: the frame gathers that many, not ``K``."""
+    Ng, K = links.shape
+    key = np.arange(Ng, dtype=np.int64)[:, None] * (M + 1) + links
+    uniq, cnt = np.unique(key.reshape(-1), return_counts=True)
+    row, col = uniq // (M + 1), uniq % (M + 1)
+    hit = col < M
+    row, col, share = row[hit], col[hit], cnt[hit] / K
+    U = np.bincount(row, minlength=Ng)
+    width = np.maximum(1, 2 ** np.ceil(np.log2(np.maximum(U, 1)))).astype(np.int64)
+    perm = np.lexsort((np.arange(Ng), width))
+    start = np.concatenate([[0], np.cumsum(U)[:-1]])
+    pos = np.arange(len(row)) - start[row]
+    idx, w = [], []
+    for b in np.unique(width):
+        pts = perm[width[perm] == b]
+        slot = np.full(Ng, -1, np.int64)
+        slot[pts] = np.arange(len(pts))
+        ib = np.zeros((len(pts), int(b)), np.int32)
+        wb = np.zeros((len(pts), int(b)), np.float32)
+        m = slot[row] >= 0
+        ib[slot[row[m]], pos[m]] = col[m]
+        wb[slot[row[m]], pos[m]] = share[m]
+        idx.append(ib)
+        w.append(wb)
+    return perm, tuple(idx), tuple(w)
+
+
+def device_transport(lay: Layout, rho: np.ndarray, samples: Surface | None = None) -> Transport:
+    """The per-frame :class:`Transport` for a layout and patch reflectances ``(M, 3)``
+    (``samples``: the patch sub-samples' shadow-ray surface, default built from the layout)."""
+    if samples is None:
+        samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
+    perm, idx, w = compress_links(np.asarray(lay.links), lay.num_patches)
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(perm))  # gather points renumbered into the bucketed order
     return Transport(samples=samples, sample_patch=jnp.asarray(lay.sample_patch, jnp.int32),
                      sample_weight=jnp.asarray(lay.sample_weight), sky=jnp.asarray(lay.sky, jnp.float32),
-                     op=jnp.asarray(operator(rho, lay.F)), links=jnp.asarray(lay.links, jnp.int32),
-                     smooth_idx=jnp.asarray(lay.smooth_idx), smooth_w=jnp.asarray(lay.smooth_w),
-                     up_idx=jnp.asarray(lay.up_idx.T), up_w=jnp.asarray(lay.up_w.T),
+                     op=jnp.asarray(operator(rho, lay.F)),
+                     link_idx=tuple(jnp.asarray(i) for i in idx), link_w=tuple(jnp.asarray(x) for x in w),
+                     smooth_idx=jnp.asarray(inv[lay.smooth_idx[perm]].astype(np.int32)),
+                     smooth_w=jnp.asarray(lay.smooth_w[perm]),
+                     up_idx=jnp.asarray(inv[lay.up_idx.T].astype(np.int32)), up_w=jnp.asarray(lay.up_w.T),
                      reflectance=jnp.asarray(rho.T, jnp.float32))
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from ..errors import NumericalError
 from ..geometry import Geometry
 from ..irradiance import Surface
-from .device import Indirect, Transport, _indirect, device_transport, light_weights, sample_unit_terms
+from .device import Indirect, _indirect, device_transport, light_weights, sample_unit_terms
 from .layout import Layout, build_layout
 from .options import TransportOptions
 from .solve import estimate
@@ -55,10 +55,7 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
     if estimate_only:
         return None, lay.pixel_sky, est
     t0 = time.perf_counter()
-    tr = device_transport(lay, est.reflectance)
-    tr = Transport(samples=samples, sample_patch=tr.sample_patch, sample_weight=tr.sample_weight, sky=tr.sky, op=tr.op,
-                   links=tr.links, smooth_idx=tr.smooth_idx, smooth_w=tr.smooth_w, up_idx=tr.up_idx, up_w=tr.up_w,
-                   reflectance=tr.reflectance)
+    tr = device_transport(lay, est.reflectance, samples)
     t_op = time.perf_counter() - t0
     terms = jnp.stack([_indirect(tr, jnp.asarray(np.broadcast_to(u, (3, len(u))), jnp.float32)) for u in units_patch])
     if not bool(jnp.all(jnp.isfinite(terms))):

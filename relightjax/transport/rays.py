@@ -109,8 +109,12 @@ class RayCaster:
 
 
 def offset_origins(p, n):
-    """Host (numpy, ``(N, 3)``) twin of :func:`relightjax.shadow.offset_points_soa`: ray origins
-    moved off their surface by the same scale-relative offset the shadow rays use."""
+    """Ray origins (numpy, ``(N, 3)``, internal units) for Embree: moved off their surface along
+    ``n`` by ``OFFSET_REL`` of the scene radius plus ``OFFSET_ULPS`` float32 spacings of their
+    coordinates. Unlike the JAX shadow rays (:func:`relightjax.shadow.offset_points_soa`, an
+    offset local to each sample's own triangle), Embree cannot skip a ray's own triangle, so
+    this keeps the scene-relative term: a feature thinner than ``2e-5`` of the scene radius
+    can leak the transport's gather rays."""
     from ..shadow import OFFSET_REL, OFFSET_ULPS
 
     mag = np.max(np.abs(p), axis=1, keepdims=True)
