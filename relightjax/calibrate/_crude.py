@@ -17,7 +17,7 @@ from ..irradiance import sun_term
 from ..lights import Lighting
 from ..raster import GBuffer
 from ..sampling import hemisphere_grid, spiral_cap
-from ._model import linear_light_fit
+from ._model import linear_light_costs, linear_light_fit
 from ._types import CardData, NotIdentifiable
 
 __all__ = ["CrudeResult", "crude_estimate", "grid_search", "refine_direction", "terms_and_costs"]
@@ -34,7 +34,7 @@ def terms_and_costs(dirs, data: CardData, geom: Geometry):
     D = np.concatenate([dirs, np.repeat(dirs[:1], pad, 0)]).astype(np.float32)
     terms = np.concatenate([np.asarray(_sun_terms_batch(jnp.asarray(D[i:i + B]), data.surf, geom))
                             for i in range(0, len(D), B)])[: len(dirs)]
-    return terms, np.array([linear_light_fit(t, data)[2] for t in terms])
+    return terms, linear_light_costs(terms, data)
 
 
 def refine_direction(s, data: CardData, geom: Geometry, radius_deg=4.0, n=256):

@@ -86,7 +86,7 @@ def _chart(s0):
 def _residuals(y, args):
     s0, width, w, data, geom, scale, hmap = args
     s = _chart(s0)(y["t"])
-    pred = card_model(s, jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom, width, hmap)
+    pred = card_model(s, jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom, width, hmap, direction_only_jvp=True)
     return (jnp.sqrt(w)[None, :] * (pred - data.L) / scale).reshape(-1)
 
 
@@ -100,6 +100,10 @@ def _solve(y0, s0, width, w, data, geom, scale, hmap, rtol, max_steps):
 
 
 _CULL_DEG = 20.0
+# starts after the widest soft visibility: one within this angle of a better one is in its basin,
+# one whose cost is this many times the best's is not worth the rest of the schedule
+_SAME_BASIN_DEG = 1.0
+_COST_FACTOR = 2.0
 
 
 def _angle(a, b) -> float:
@@ -115,7 +119,7 @@ def _occluders(data: CardData, geom: Geometry, s0, width: float, cone_deg: float
     the card's than the cone's sweep over their distance plus a soft-visibility margin. The soft
     occlusion is a product over triangles, so a dropped triangle changes nothing as long as it
     could not shadow the card. Returns ``(data, geom)`` with the pixels' own-triangle indices
-    remapped."""
+    remapped and the triangle set padded (:func:`_subset`)."""
     s0 = np.asarray(s0, np.float64)
     s0 = s0 / np.linalg.norm(s0)
     P = np.asarray(data.surf.position, np.float64)  # (3, M)
@@ -137,15 +141,31 @@ def _occluders(data: CardData, geom: Geometry, s0, width: float, cone_deg: float
     if not keep.any():
         keep[:] = False
         keep[np.asarray(data.surf.tri)[np.asarray(data.surf.tri) >= 0][:1]] = True
-    idx = np.nonzero(keep)[0]
-    if len(idx) == geom.num_triangles:
-        return data, geom
+    return _subset(data, geom, np.nonzero(keep)[0])
+
+
+def _bucket(n: int) -> int:
+    """The padded triangle count for ``n`` kept triangles: 8 times a power of two, so the
+    solver compiles once for all the occluder sets of a fit instead of once per set size."""
+    return 8 * (1 << max(math.ceil(math.log2(max(n, 1) / 8)), 0))
+
+
+def _subset(data: CardData, geom: Geometry, idx):
+    """``(data, geom)`` keeping the triangles ``idx`` (ascending), padded to :func:`_bucket`
+    with degenerate triangles (zero area, normal and plane: :func:`soft_occlusion` skips them),
+    and the pixels' own-triangle indices remapped (-1 where their triangle is dropped)."""
+    pad = _bucket(len(idx)) - len(idx)
+    sel = jnp.asarray(idx, jnp.int32)
+
+    def take(a, fill=0):
+        a = jnp.asarray(a)[sel]
+        return jnp.concatenate([a, jnp.full((pad,) + a.shape[1:], fill, a.dtype)])
+
+    sub = dataclasses.replace(geom, v0=take(geom.v0), v1=take(geom.v1), v2=take(geom.v2), normal=take(geom.normal),
+                              plane=take(geom.plane), part=take(geom.part, -1), orient=take(geom.orient))
     remap = np.full(geom.num_triangles + 1, -1, np.int32)
     remap[idx] = np.arange(len(idx), dtype=np.int32)
-    tri = np.asarray(data.surf.tri)
-    sub = dataclasses.replace(geom, v0=geom.v0[idx], v1=geom.v1[idx], v2=geom.v2[idx], normal=geom.normal[idx],
-                              plane=geom.plane[idx], part=geom.part[idx])
-    surf = dataclasses.replace(data.surf, tri=jnp.asarray(remap[tri], jnp.int32))
+    surf = dataclasses.replace(data.surf, tri=jnp.asarray(remap[np.asarray(data.surf.tri)], jnp.int32))
     return dataclasses.replace(data, surf=surf), sub
 
 
@@ -154,7 +174,21 @@ def _hidden_map(data: CardData, s0, geom: Geometry):
     ind = data.indirect
     if ind is None or ind.num_hidden == 0:
         return None
-    return hidden_sun(ind, None, geom, linearise_at=jnp.asarray(s0, jnp.float32))
+    return _linearised_hidden(ind, jnp.asarray(s0, jnp.float32), geom)
+
+
+# the fit's host loop calls these a few dozen times with the same shapes: one compile each
+# (unjitted, every call ran op by op and the unrolled shadow test compiled op by op too)
+_linearised_hidden = eqx.filter_jit(lambda ind, s0, geom: hidden_sun(ind, None, geom, linearise_at=s0))
+_sun_term = eqx.filter_jit(sun_term)
+_hard_model = eqx.filter_jit(card_model)
+
+
+@eqx.filter_jit
+def _jacobian(y, args):
+    """``d residuals / d ravel(y)`` ``(3 M, 8)`` (forward mode: 8 parameters)."""
+    flat, unravel = jax.flatten_util.ravel_pytree(y)
+    return jax.jacfwd(lambda v: _residuals(unravel(v), args))(flat)
 
 
 def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, up=(0.0, 0.0, 1.0),
@@ -173,7 +207,10 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     photo's shadow edges: a pixel's box filter over its footprint on the card combined with the
     sun's penumbra at half the card's size;
     ``irls_rounds``: Cauchy reweighting rounds at each width; ``n_starts``: extra starts from
-    the best distinct hemisphere-grid directions. Raises :class:`NotIdentifiable` when no card
+    the best distinct hemisphere-grid directions. Every start is solved at the widest width; only
+    those that did not land within 1 degree of a better one and cost at most twice the best go
+    through the rest of the schedule. The solver compiles once per fit (occluder sets padded to
+    a few sizes), and the soft term's Jacobian is taken in the direction alone. Raises :class:`NotIdentifiable` when no card
     pixel is in direct sun under the fit, :class:`NumericalError` when every start failed.
     """
     if indirect == "none":
@@ -228,7 +265,8 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
             d_sub, g_sub = _occluders(data, geom, s0, widths[0])
             y1, result, n, r = _solve(y, s0, jnp.float32(width), w, d_sub, g_sub, scale, hmap, rtol, max_steps)
             if _angle(_chart(s0)(y1["t"]), s0) > _CULL_DEG:  # moved beyond the culling cone: redo on all triangles
-                y1, result, n2, r = _solve(y, s0, jnp.float32(width), w, data, geom, scale, hmap, rtol, max_steps)
+                d_all, g_all = _subset(data, geom, np.arange(geom.num_triangles))
+                y1, result, n2, r = _solve(y, s0, jnp.float32(width), w, d_all, g_all, scale, hmap, rtol, max_steps)
                 n = n + n2
             y = y1
             steps += int(n)
@@ -241,28 +279,40 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     def _select_cost(y, s0):
         # starts are compared on one footing: the unweighted mean per-pixel error of the hard
         # model (IRLS weights differ between starts, so their weighted costs do not compare)
-        pred = card_model(_chart(s0)(y["t"]), jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom)
+        pred = _hard_model(_chart(s0)(y["t"]), jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom)
         e = np.sqrt(np.sum((np.asarray(pred) - Lnp) ** 2, 0))[w_data > 0]
         return float(np.mean(e))
 
-    # every start through the whole width schedule (one reweighting per width), the best final
-    # cost wins and gets the remaining reweighting rounds at the final width
+    # every start through the widest soft visibility; a start that lands in the basin of a better
+    # one (within _SAME_BASIN_DEG of it) or far above the best cost stops there, the others go
+    # through the rest of the width schedule; the best final cost wins and gets the remaining
+    # reweighting rounds at the final width
+    rank = lambda c: (not c["ok"], c["cost"])  # noqa: E731
     cands = []
     for s_start in starts:
         s0 = jnp.asarray(refine_direction(s_start, data, geom))
-        amb, sun, _ = linear_light_fit(np.asarray(sun_term(data.surf, s0, geom)), data)
+        amb, sun, _ = linear_light_fit(np.asarray(_sun_term(data.surf, s0, geom)), data)
         y = {"t": jnp.zeros(2, jnp.float32), "la": jnp.log(jnp.asarray(amb, jnp.float32)),
              "ls": jnp.log(jnp.asarray(sun, jnp.float32))}
-        cands.append(run(s0, y, jnp.asarray(w_data), widths, 1))
-    first = min(cands, key=lambda c: (not c["ok"], c["cost"]))
+        cands.append(run(s0, y, jnp.asarray(w_data), widths[:1], 1))
+    cands.sort(key=rank)
+    kept = []
+    for c in cands:
+        if (not kept or (c["cost"] <= _COST_FACTOR * kept[0]["cost"]
+                         and all(_angle(c["s0"], k["s0"]) > _SAME_BASIN_DEG for k in kept))):
+            kept.append(c)
+    steps0 = sum(c["steps"] for c in cands)
+    if len(widths) > 1:
+        kept = [run(c["s0"], c["y"], c["w"], widths[1:], 1) for c in kept]
+    first = min(kept, key=rank)
     best = run(first["s0"], first["y"], first["w"], widths[-1:], irls_rounds + 1)
-    best["steps"] += sum(c["steps"] for c in cands)
+    best["steps"] += steps0 + sum(c["steps"] for c in kept)
     if not best["ok"]:
         raise NumericalError(f"the light fit did not converge from any of {len(starts)} starts "
                              f"(solver result: {best['result']})")
     y, s0, w = best["y"], best["s0"], best["w"]
     s = np.asarray(_chart(s0)(y["t"]))
-    hard = np.asarray(sun_term(data.surf, jnp.asarray(s), geom))
+    hard = np.asarray(_sun_term(data.surf, jnp.asarray(s), geom))
     n_lit = int(np.sum((hard > 0.05) & (w_data > 0)))
     if n_lit < max(10, int(0.01 * M)):
         raise NotIdentifiable(f"only {n_lit} calibration-card pixels are in direct sun under the best fit: "
@@ -270,11 +320,10 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     # uncertainty at the final width, with the final robust weights
     d_sub, g_sub = _occluders(data, geom, s0, widths[0])
     args = (s0, jnp.float32(widths[-1]), w, d_sub, g_sub, scale, _hidden_map(data, s0, geom))
-    flat, unravel = jax.flatten_util.ravel_pytree(y)
     index = param_index(y)
-    J = np.asarray(jax.jacfwd(lambda v: _residuals(unravel(v), args))(flat), np.float64) * float(scale)
+    J = np.asarray(_jacobian(y, args), np.float64) * float(scale)
     r = np.asarray(best["r"], np.float64) * float(scale)
-    dof = max(len(r) - len(flat), 1)
+    dof = max(len(r) - J.shape[1], 1)
     sigma2 = float(np.sum(r ** 2) / dof)
     JTJ = J.T @ J
     cov = sigma2 * np.linalg.pinv(JTJ)

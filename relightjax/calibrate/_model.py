@@ -15,7 +15,7 @@ from ..shadow import orthonormal_basis
 from ._indirect import hidden_sun
 from ._types import CardData
 
-__all__ = ["soft_occlusion", "card_model", "linear_light_fit"]
+__all__ = ["soft_occlusion", "card_model", "linear_light_fit", "linear_light_costs"]
 
 
 def soft_occlusion(points: Float[Array, "3 M"], direction: Float[Array, "3"], geom: Geometry, width,
@@ -55,16 +55,40 @@ def soft_occlusion(points: Float[Array, "3 M"], direction: Float[Array, "3"], ge
     return 1.0 - vis
 
 
+def _soft_term_plain(s, n, pts, tri, width, geom):
+    return jnp.maximum(s @ n, 0.0) * (1.0 - soft_occlusion(pts, s, geom, width, tri))
+
+
+_soft_term_in_s = jax.custom_jvp(_soft_term_plain)
+
+
+@_soft_term_in_s.defjvp
+def _soft_term_in_s_jvp(primals, tangents):
+    """``max(0, n.s) (1 - soft_occlusion)`` ``(M,)`` differentiated in ``s`` alone (the tangents
+    of the card, the mesh and the width are ignored): linearised once with the three tangents of
+    ``s``, any tangent is mapped through that ``(M, 3)`` Jacobian, so ``jacfwd`` over the fit's 8
+    parameters (of which only the direction's 2 reach this term) costs 3 passes through the soft
+    occlusion instead of 8."""
+    s, n, pts, tri, width, geom = primals
+    y, lin = jax.linearize(lambda d: _soft_term_plain(d, n, pts, tri, width, geom), s)
+    J = jax.vmap(lin, out_axes=1)(jnp.eye(3, dtype=s.dtype))  # (M, 3)
+    return y, J @ tangents[0]
+
+
 def card_model(s: Float[Array, "3"], ambient: Float[Array, "3"], sun: Float[Array, "3"], gain, data: CardData,
-               geom: Geometry, width=None, hidden_map=None) -> Float[Array, "3 M"]:
+               geom: Geometry, width=None, hidden_map=None, direction_only_jvp: bool = False) -> Float[Array, "3 M"]:
     """Predicted card values ``gain * rho/pi * (I_a + E max(0, n.s) V)``, ``(3, M)``; with the
     data's :class:`Indirect` light ``gain * rho/pi * (I_a sky + bounce + E (max(0, n.s) V + hidden(s)))``.
     ``width=None`` uses hard visibility; ``hidden_map`` the hidden points' sun term linearised
-    (:func:`hidden_sun` with ``linearise_at``), else it is evaluated exactly at ``s``."""
+    (:func:`hidden_sun` with ``linearise_at``), else it is evaluated exactly at ``s``.
+    ``direction_only_jvp``: the soft term's derivatives are taken in ``s`` only (the card and
+    mesh held constant; what the light fit needs, at a third of the cost of its Jacobian)."""
     n = data.surf.normal
     cos = jnp.maximum(s @ n, 0.0)
     if width is None:
         term = sun_term(data.surf, s, geom)
+    elif direction_only_jvp:
+        term = _soft_term_in_s(s, data.surf.normal, data.surf.position, data.surf.tri, jnp.asarray(width, s.dtype), geom)
     else:
         term = cos * (1.0 - soft_occlusion(data.surf.position, s, geom, width, data.surf.tri))
     ind = data.indirect
@@ -99,3 +123,35 @@ def linear_light_fit(term, data: CardData):
         r = A @ np.array([amb[c], sun[c]]) - b
         cost += float(np.sum(r * r))
     return amb, sun, cost
+
+
+def linear_light_costs(terms, data: CardData) -> np.ndarray:
+    """The residual cost of :func:`linear_light_fit` for each of ``terms (K, M)`` at once,
+    ``(K,)`` float64: per direction and channel the 2 x 2 normal equations of the same weighted
+    least squares, the intensities clamped at ``1e-6`` as there (the rare rank-deficient
+    direction - no card pixel lit - goes through :func:`linear_light_fit` itself). Ranks the
+    hemisphere grid and the refinement caps, ~1500 directions, without a solve per direction."""
+    terms = np.asarray(terms, np.float64)
+    w = np.asarray(data.weight, np.float64)
+    y = np.asarray(data.L, np.float64) * np.pi / np.asarray(data.albedo, np.float64)[:, None]
+    ind = data.indirect
+    sky = np.ones_like(y) if ind is None else np.asarray(ind.sky, np.float64)
+    b = (y - (0.0 if ind is None else np.asarray(ind.bounce, np.float64))) * w  # (3, M)
+    a1 = sky * w  # (3, M): the ambient column; the sun column is terms * w for every channel
+    a2 = terms * w  # (K, M)
+    s11 = np.sum(a1 * a1, 1)  # (3,)
+    s12 = a2 @ a1.T  # (K, 3)
+    s22 = np.sum(a2 * a2, 1)[:, None]  # (K, 1)
+    r1 = np.sum(a1 * b, 1)  # (3,)
+    r2 = a2 @ b.T  # (K, 3)
+    det = s11 * s22 - s12 * s12
+    ok = np.all(det > 1e-9 * s11 * np.maximum(s22, 1e-300), 1)
+    safe = np.where(det > 0, det, 1.0)
+    amb = np.maximum((s22 * r1 - s12 * r2) / safe, 1e-6)
+    sun = np.maximum((s11 * r2 - s12 * r1) / safe, 1e-6)
+    # |A x - b|^2 = x^T (A^T A) x - 2 x^T A^T b + b^T b, per channel
+    bb = np.sum(b * b, 1)
+    cost = np.sum(amb * amb * s11 + 2 * amb * sun * s12 + sun * sun * s22 - 2 * (amb * r1 + sun * r2) + bb, 1)
+    for k in np.nonzero(~ok)[0]:
+        cost[k] = linear_light_fit(terms[k].astype(np.float32), data)[2]
+    return cost
