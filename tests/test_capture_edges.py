@@ -143,7 +143,7 @@ def test_overlay_draws_only_the_visible_edges(gt):
     true = gt["true"]
     black = np.zeros_like(gt["bgr"])
     s = edges.visible_edge_samples(gt["mesh"], true)
-    q = edges._project(s.world, true)
+    q = edges.project_points(s.world, true)
     img = report.overlay(black, gt["mesh"], true)
     allx = report.overlay(black, gt["mesh"], true, hidden=True)
     drawn = lambda im, p: im[np.clip(np.round(p[:, 1]).astype(int), 0, 767),  # noqa: E731
