@@ -176,4 +176,4 @@ def combine_indirect(weights: Float[Array, "L 3"], terms: Float[Array, "L 3 N"])
     return out
 
 
-_indirect = eqx.filter_jit(lambda tr, d: tr.indirect(d))
+indirect_pass = eqx.filter_jit(lambda tr, d: tr.indirect(d))

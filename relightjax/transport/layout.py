@@ -13,7 +13,7 @@ from ..errors import SceneError
 from ..geometry import Geometry
 from ..sampling import cosine_directions
 from .options import TransportOptions, gather_stride_for, patch_count
-from .rays import RayCaster, _all_sides, _reachable_sides, _sample_sides, offset_origins
+from .rays import RayCaster, all_sides, reachable_sides, sample_sides, offset_origins
 
 
 _LAMBDA = 0.5      # weight of the normal in the (position, normal, part) embedding (internal units)
@@ -102,10 +102,10 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     rng = np.random.default_rng(o.seed)
     H, W = gb.shape
     tracer = RayCaster(geom)
-    tri_s, sign_s, area_s = _all_sides(geom)
+    tri_s, sign_s, area_s = all_sides(geom)
     if len(tri_s) == 0:
         raise SceneError("the mesh has no triangle of non-zero area, which indirect light needs", key="mesh")
-    reach = _reachable_sides(geom, gb, tracer, rng)
+    reach = reachable_sides(geom, gb, tracer, rng)
     keep_s = reach[tri_s, np.where(sign_s > 0, 0, 1)]
     if not keep_s.any():
         raise SceneError("the camera sees no surface, which indirect light needs", key="camera")
@@ -120,10 +120,10 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     if pix.sum() > 0:
         q = (1 - o.screen_share) * q + o.screen_share * pix / pix.sum()
     M0 = int(o.patches) or patch_count(float(area_s.sum()), H * W)
-    cp, cn, ct = _sample_sides(geom, tri_s, nrm_s, q, M0, rng)
+    cp, cn, ct = sample_sides(geom, tri_s, nrm_s, q, M0, rng)
     part_t = np.asarray(geom.part)
     S = M0 * int(o.patch_samples)
-    sp, sn, st, side = _sample_sides(geom, tri_s, nrm_s, q, S, rng, return_side=True)
+    sp, sn, st, side = sample_sides(geom, tri_s, nrm_s, q, S, rng, return_side=True)
     wsamp = area_s[side] / (q[side] * S)  # each sample's share of the surface (importance weight)
     tree = cKDTree(_embed(cp, cn, part_t[ct]))
     _, a = tree.query(_embed(sp, sn, part_t[st]))

@@ -11,7 +11,7 @@ import numpy as np
 from ..errors import NumericalError
 from ..geometry import Geometry
 from ..irradiance import Surface
-from .device import Indirect, _indirect, device_transport, light_weights, sample_unit_terms
+from .device import Indirect, indirect_pass, device_transport, light_weights, sample_unit_terms
 from .layout import Layout, build_layout
 from .options import TransportOptions
 from .solve import estimate
@@ -57,7 +57,7 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
     t0 = time.perf_counter()
     tr = device_transport(lay, est.reflectance, samples)
     t_op = time.perf_counter() - t0
-    terms = jnp.stack([_indirect(tr, jnp.asarray(np.broadcast_to(u, (3, len(u))), jnp.float32)) for u in units_patch])
+    terms = jnp.stack([indirect_pass(tr, jnp.asarray(np.broadcast_to(u, (3, len(u))), jnp.float32)) for u in units_patch])
     if not bool(jnp.all(jnp.isfinite(terms))):
         raise NumericalError("indirect light came out non-finite")
     info = {"patches": lay.num_patches, "samples": int(len(lay.sample_patch)), "gather_points": int(len(lay.links)),

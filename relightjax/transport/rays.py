@@ -10,7 +10,7 @@ from ..geometry import Geometry
 from ..sampling import cosine_directions
 
 
-def _all_sides(geom: Geometry):
+def all_sides(geom: Geometry):
     """Both sides of every triangle of non-zero area: ``(tri (K,), sign (K,) +-1, area (K,))``."""
     v0, v1, v2 = (np.asarray(x, np.float64) for x in (geom.v0, geom.v1, geom.v2))
     area = 0.5 * np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
@@ -18,7 +18,7 @@ def _all_sides(geom: Geometry):
     return np.concatenate([T, T]), np.concatenate([np.ones(len(T)), -np.ones(len(T))]), np.concatenate([area[T]] * 2)
 
 
-def _reachable_sides(geom: Geometry, gb, tracer, rng, n: int = 16384, rays: int = 9, levels: int = 8) -> np.ndarray:
+def reachable_sides(geom: Geometry, gb, tracer, rng, n: int = 16384, rays: int = 9, levels: int = 8) -> np.ndarray:
     """Which triangle sides can matter to the camera's pixels: the sides it sees, and every side
     a ray from a reachable side hits (breadth first, ``n`` area samples x ``rays`` rays a level).
     Returns a bool ``(T, 2)`` (column 0: the side of +normal). A closed room's outer walls, the
@@ -37,7 +37,7 @@ def _reachable_sides(geom: Geometry, gb, tracer, rng, n: int = 16384, rays: int 
     for _ in range(levels):
         st, sc = np.nonzero(reach)
         sign = np.where(sc == 0, 1.0, -1.0)
-        p, nn, tt = _sample_sides(geom, st, nrm[st] * sign[:, None], area[st], n, rng)
+        p, nn, tt = sample_sides(geom, st, nrm[st] * sign[:, None], area[st], n, rng)
         D = cosine_directions(nn, rays, int(rng.integers(1 << 30))).reshape(-1, 3)
         O = np.repeat(offset_origins(p, nn), rays, 0)
         htri, _ = tracer(O, D)
@@ -53,7 +53,7 @@ def _reachable_sides(geom: Geometry, gb, tracer, rng, n: int = 16384, rays: int 
     return reach
 
 
-def _sample_sides(geom: Geometry, tri, nrm, area, n: int, rng, return_side: bool = False) -> tuple:
+def sample_sides(geom: Geometry, tri, nrm, area, n: int, rng, return_side: bool = False) -> tuple:
     """``n`` points stratified by ``area`` (any non-negative mass per side) over the sides
     (systematic sampling along a Morton order of the sides, so consecutive strata are spatially
     spread), uniform within a side: ``(position, normal, tri)`` (and the side index of each)."""
