@@ -27,6 +27,11 @@ exactly antisymmetric edge functions, the same plane test), so results match
 :func:`~relightjax.shadow.occluded_directional_soa` bit for bit apart from the culls, which are
 conservative (boxes widened by :data:`BOX_SLACK`). Memory is bounded by the packet batch: no
 per-frame allocation grows with ``points x triangles``.
+
+Size (~460 lines): one index and its two kernels over one packet layout; the layout constants
+(:data:`TB`, :data:`SB`, :data:`PT`, :data:`SPLIT_LEVELS`) are module globals that the build
+reads and tests/benchmarks patch (``monkeypatch.setattr(accel, "SPLIT_LEVELS", 2)``), so a
+build/query split would need them passed through explicitly or patched in two places.
 """
 
 from __future__ import annotations
