@@ -15,7 +15,8 @@ the ray direction, exact on edges but not guaranteed through a vertex.
 
 Speed. On the CPU the fastest layout for the paper's crude models is structure of arrays over
 the points with the loop over triangles unrolled inside ``jit`` so XLA fuses everything into
-one pass over the points (NOTES.md: ~20x faster than ``lax.scan`` over triangles). Beyond
+one pass over the points (about 20x faster than ``lax.scan`` over single triangles when this
+layout was chosen; that measurement was not kept in the repository). Beyond
 ``UNROLL_MAX`` triangles we scan over blocks of ``BLOCK`` triangles, each block unrolled. This
 is exact for any mesh and linear in triangles; :mod:`relightjax.accel` accelerates large meshes.
 

@@ -251,7 +251,7 @@ def _rgb(v):
 def report_markdown(rows, fits, margin: int, face_margin: int, seconds: float, command: str) -> str:
     """The report: how it was made, the methods, then :func:`markdown`'s tables."""
     return (f"Regenerate: `{command}` ({seconds:.0f} s on the machine that wrote this). Sun errors in degrees "
-            "against the lighting Mitsuba rendered with; ambient and sun RGB as SCENE_FORMAT irradiances, with their "
+            "against the lighting Mitsuba rendered with; ambient and sun RGB as docs/formats.md irradiances, with their "
             "mean relative errors; time: the whole estimate (gather of the indirect light, crude start, fit). PSNR "
             "of relighting each target with the true, crude and fitted original lighting. Methods: "
             + "; ".join(f"`{f['name']}`: fit, indirect light `{f.get('indirect', 'scene')}`"
