@@ -105,7 +105,7 @@ def test_device_gather_equals_the_reference_gather(closed_room):
     B = np.random.default_rng(1).uniform(0, 1, (lay.num_patches, 3))
     tr = tp.device_transport(lay, np.full((lay.num_patches, 3), 0.5))
     got = np.asarray(tr.gather(jnp.asarray(B.T, jnp.float32))).T
-    np.testing.assert_allclose(got, tp._gather_np(lay, B), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got, tp.gather_np(lay, B), rtol=1e-5, atol=1e-6)
 
 
 def test_compressed_links_sum_to_the_mean_over_rays():
@@ -153,12 +153,12 @@ def test_transfer_solver_converges_or_says_so(closed_room):
     _, _, lay = closed_room
     M = lay.num_patches
     D = np.ones((M, 3))
-    B, err = tp._solve_exitance(np.full((M, 3), 0.5), lay.F.astype(np.float64), D)
+    B, err = tp.solve_exitance(np.full((M, 3), 0.5), lay.F.astype(np.float64), D)
     assert err < 1e-7
     res = np.abs(B - 0.5 * (D + lay.F @ B)).max()
     assert res < 1e-6
     with pytest.raises(tp.NumericalError, match="did not converge"):
-        tp._solve_exitance(np.full((M, 3), 1.0), lay.F.astype(np.float64), D, max_iter=50)
+        tp.solve_exitance(np.full((M, 3), 1.0), lay.F.astype(np.float64), D, max_iter=50)
     with pytest.raises(SceneError, match="max_reflectance"):
         tp.TransportOptions(max_reflectance=1.0).check()
 

@@ -52,11 +52,11 @@ from .layout import Layout, build_layout
 from .options import AUTO_MIN_SHARE, AUTO_MIN_SLOPE, MODES, PROBE, TransportOptions, gather_stride_for, patch_count
 from .precompute import build
 from .rays import RayCaster, offset_origins
-from .solve import Estimate, _gather_np, _solve_exitance, bounce_slope, decide, estimate, operator
+from .solve import Estimate, bounce_slope, decide, estimate, gather_np, operator, solve_exitance
 from ..errors import NumericalError
 from ..irradiance import Surface
 
 __all__ = ["AUTO_MIN_SHARE", "AUTO_MIN_SLOPE", "MODES", "PROBE", "Estimate", "Indirect", "Layout", "NumericalError",
            "RayCaster", "Surface", "Transport", "TransportOptions", "bounce_slope", "build", "build_layout",
            "combine_indirect", "compress_links", "decide", "device_transport", "estimate", "gather_stride_for", "light_weights",
-           "offset_origins", "operator", "patch_count", "sample_unit_terms", "_gather_np", "_solve_exitance"]
+           "gather_np", "offset_origins", "operator", "patch_count", "sample_unit_terms", "solve_exitance"]

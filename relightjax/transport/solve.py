@@ -33,14 +33,16 @@ class Estimate:
     iterations: int
 
 
-def _gather_np(lay: Layout, B: np.ndarray) -> np.ndarray:
+def gather_np(lay: Layout, B: np.ndarray) -> np.ndarray:
+    """Host (numpy) twin of the device gather: patch exitances ``B (M, C)`` -> irradiance per
+    pixel ``(N, C)`` through ``lay``'s links, smoothing and upsampling weights."""
     Bz = np.concatenate([B, np.zeros((1, B.shape[1]))], 0)
     Eg = Bz[lay.links].mean(1)
     Eg = np.einsum("nj,njc->nc", lay.smooth_w, Eg[lay.smooth_idx])
     return np.einsum("nk,nkc->nc", lay.up_w, Eg[lay.up_idx])
 
 
-def _solve_exitance(rho, F, D, B0=None, tol=1e-7, max_iter=2000):
+def solve_exitance(rho, F, D, B0=None, tol=1e-7, max_iter=2000):
     """Fixed point ``B = rho (D + F B)`` by Jacobi iteration (a contraction: rows of F sum to at
     most 1 and rho < 1). Raises :class:`NumericalError` if it does not converge."""
     B = rho * D if B0 is None else B0
@@ -141,7 +143,7 @@ def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, opt
     clamped = 0
     for it in range(o.iterations):
         B = _solve_hidden(rho, F, Dm, B, hid)
-        E = _gather_np(lay, B)
+        E = gather_np(lay, B)
         den = np.stack([np.bincount(pp[sel], (Dp + E)[sel, c], minlength=M) for c in range(3)], 1)
         ok = vis & np.all(den > 0, 1)
         new = rho.copy()
@@ -169,8 +171,8 @@ def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, opt
         rho = np.where(hid[:, None] & (it > 0), 0.5 * (rho + new), new)
         vis_final = ok
     B = _solve_hidden(rho, F, Dm, B, hid)
-    E = _gather_np(lay, B)
-    Bf, _ = _solve_exitance(rho, F, Dm, B0=B)
+    E = gather_np(lay, B)
+    Bf, _ = solve_exitance(rho, F, Dm, B0=B)
     res = float(np.max(np.abs(Bf - rho * (Dm + F @ Bf)))) / max(float(np.max(np.abs(Bf))), 1e-30)
     luma = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])
     v = pp >= 0
