@@ -35,7 +35,8 @@ from .geometry import Geometry
 from .irradiance import Surface, point_term, sun_term
 from .lights import Lighting
 
-__all__ = ["SpecularParams", "specular_pass", "view_directions", "glossy_relight", "shininess_from_roughness"]
+__all__ = ["SpecularParams", "specular_pass", "specular_pass_jit", "blinn_phong_lobe", "view_directions", "glossy_relight",
+           "shininess_from_roughness"]
 
 
 def shininess_from_roughness(roughness: float) -> float:
@@ -78,8 +79,8 @@ def _normalize3(v):
     return v * jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, sq, 1.0)), 0.0)
 
 
-def _lobe(normal, light_dir, view_dir, shininess):
-    """``(m + 8) / (8 pi) max(0, n.h)^m`` per column; light/view ``(3, N)`` (or (3, 1)) unit."""
+def blinn_phong_lobe(normal, light_dir, view_dir, shininess):
+    """The normalised Blinn-Phong lobe ``(m + 8) / (8 pi) max(0, n.h)^m`` per column; light/view ``(3, N)`` (or (3, 1)) unit."""
     h = _normalize3(light_dir + view_dir)
     c = jnp.sum(normal * h, axis=0)
     pos = c > 0
@@ -107,13 +108,13 @@ def specular_pass(surf: Surface, view_dirs: Float[Array, "3 N"], part_ids: Int[A
     for i in range(lighting.num_suns):  # few lights: unrolled
         s = lighting.sun_direction[i]
         g = sun_term(surf, s, geom)  # max(0, n.s) V
-        lobe = _lobe(n, s[:, None], view_dirs, m)
+        lobe = blinn_phong_lobe(n, s[:, None], view_dirs, m)
         total = total + lighting.sun_irradiance[i][:, None] * (g * lobe)[None, :]
     for j in range(lighting.num_points):
         p = point_light_internal(geom, lighting, j)
         g = point_term(surf, p, geom)  # max(0, n.l) V / r^2
         l = _normalize3(p[:, None] - surf.position)
-        lobe = _lobe(n, l, view_dirs, m)
+        lobe = blinn_phong_lobe(n, l, view_dirs, m)
         total = total + lighting.point_intensity[j][:, None] * (g * lobe)[None, :]
     return ks * total
 
@@ -125,7 +126,7 @@ def view_directions(positions_world, camera_centre) -> np.ndarray:
     return (d / np.where(nrm > 0, nrm, 1.0)).T.astype(np.float32)
 
 
-_specular_jit = eqx.filter_jit(specular_pass)
+specular_pass_jit = eqx.filter_jit(specular_pass)  # compiled once per shape for glossy_relight's chunks
 
 
 def glossy_relight(relighter, prepared, lighting: Lighting, specular_params: SpecularParams | None):
@@ -149,7 +150,7 @@ def glossy_relight(relighter, prepared, lighting: Lighting, specular_params: Spe
             s = relighter.surf
             sub = Surface(position=s.position[:, idx], normal=s.normal[:, idx], tri=s.tri[idx], valid=s.valid[idx])
             v = view_directions(np.asarray(gb.position).reshape(-1, 3)[idx], prepared.scene.camera.center)
-            ls = _specular_jit(sub, jnp.asarray(v), jnp.asarray(part[idx]), specular_params, lighting,
+            ls = specular_pass_jit(sub, jnp.asarray(v), jnp.asarray(part[idx]), specular_params, lighting,
                                relighter.geom)
             spec = spec.reshape(-1, 3).at[jnp.asarray(idx)].set(ls.T).reshape(H, W, 3)
     out = dict(aux)

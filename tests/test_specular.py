@@ -10,8 +10,8 @@ from scenes import box_on_plane
 from relightjax.geometry import prepare_geometry
 from relightjax.irradiance import Surface, sphere_directions, sun_term
 from relightjax.lights import Lighting
-from relightjax.specular import SpecularParams, _lobe, glossy_relight, view_directions
-from relightjax.specular import _specular_jit as specular_pass  # jitted: the tests run on busy CPUs
+from relightjax.specular import SpecularParams, blinn_phong_lobe, glossy_relight, view_directions
+from relightjax.specular import specular_pass_jit as specular_pass  # jitted: the tests run on busy CPUs
 
 SUN = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)  # toward the sun: +x, 45 deg up
 MIRROR = np.array([-SUN[0], -SUN[1], SUN[2]])
@@ -58,7 +58,7 @@ def test_lobe_reflects_about_k_s_at_normal_incidence(m):
     d = sphere_directions(100000, 0)
     d = d[d[:, 2] > 0]
     n = jnp.asarray([[0.0], [0.0], [1.0]])
-    f = np.asarray(_lobe(n, n, jnp.asarray(d.T), jnp.float32(m)))
+    f = np.asarray(blinn_phong_lobe(n, n, jnp.asarray(d.T), jnp.float32(m)))
     albedo = np.mean(f * d[:, 2]) * 2 * np.pi
     assert 0.95 < albedo < 1.08
 
