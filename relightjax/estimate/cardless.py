@@ -129,30 +129,30 @@ def _part_fit_cost(t, yl, seg, num_parts):
     return jnp.sum(jnp.maximum(sse, 0.0)), a, b
 
 
-def _cost_fn(geom):
-    def one(s, surf, yl, seg, num_parts):
-        t = sun_term(surf, s, geom)
-        return _part_fit_cost(t, yl, seg, num_parts)[0]
-
-    return jax.jit(jax.vmap(one, in_axes=(0, None, None, None, None)), static_argnames=("num_parts",))
+DIR_CHUNK = 64  # directions per call of the search's cost (the refinement's caps are 63 + padding)
 
 
-_COST_CACHE: dict = {}
+def _costs(dirs, surf, geom, yl, seg, num_parts):
+    """The cost of each of ``dirs (K, 3)``, one direction after another (``lax.map``): under
+    ``vmap`` the shadow loop's ``lax.cond`` (short/long triangle loop) becomes a select that runs
+    both branches, and the per-direction intermediates grow K-fold; measured 3.75 s (vmap) against
+    0.21 s (map) for 800 directions on 4096 samples of the 26-triangle test yard."""
+    return jax.lax.map(lambda s: _part_fit_cost(sun_term(surf, s, geom), yl, seg, num_parts)[0], dirs)
 
 
-def direction_costs(dirs: np.ndarray, samp: SceneSamples, geom: Geometry, batch: int = 32) -> np.ndarray:
+# one compiled cost per sample-set shape and mesh, shared by every fit (``geom`` is an argument, not
+# a constant closed over, so a second fit on the same scene or one of the same sizes does not recompile)
+_costs_jit = jax.jit(_costs, static_argnames=("num_parts",))
+
+
+def direction_costs(dirs: np.ndarray, samp: SceneSamples, geom: Geometry, chunk: int = DIR_CHUNK) -> np.ndarray:
     """The per-part lit/shadow fit's residual for each of ``dirs (K, 3)``."""
-    key = id(geom)
-    if key not in _COST_CACHE:
-        _COST_CACHE.clear()
-        _COST_CACHE[key] = (geom, _cost_fn(geom))
-    f = _COST_CACHE[key][1]
     yl = jnp.asarray(samp.y @ _LUMA, jnp.float32)
     seg = jnp.asarray(np.where(samp.part >= 0, samp.part, samp.num_parts), jnp.int32)
-    pad = (-len(dirs)) % batch
+    pad = (-len(dirs)) % chunk
     D = np.concatenate([dirs, np.repeat(dirs[:1], pad, 0)]).astype(np.float32)
-    out = [np.asarray(f(jnp.asarray(D[i:i + batch]), samp.surf, yl, seg, samp.num_parts))
-           for i in range(0, len(D), batch)]
+    out = [np.asarray(_costs_jit(jnp.asarray(D[i:i + chunk]), samp.surf, geom, yl, seg, samp.num_parts))
+           for i in range(0, len(D), chunk)]
     return np.concatenate(out)[: len(dirs)]
 
 
@@ -239,9 +239,15 @@ def shadow_pairs(t_img, cos_img, part_img, normal_img, usable, gap: int = 2, rea
 
 
 def _points_surface(gb: GBuffer, pix, geom):
+    """The surface at pixels ``pix (K, 2)``, padded to a power of two (at least 1024) so the jitted
+    sky visibility compiles once per bucket, not once per pair count."""
     r, c = pix[:, 0], pix[:, 1]
-    return Surface.from_points(np.asarray(gb.position_internal)[r, c], np.asarray(gb.normal)[r, c],
+    surf = Surface.from_points(np.asarray(gb.position_internal)[r, c], np.asarray(gb.normal)[r, c],
                                np.asarray(gb.tri_id)[r, c]).with_index(geom)
+    return surf.padded(max(1024, 1 << (len(pix) - 1).bit_length()) - len(pix))
+
+
+sky_visibility_jit = jax.jit(sky_visibility)
 
 
 def photo_gather(photo, usable, gb: GBuffer, geom: Geometry, camera, pix, rays: int = 64, seed: int = 0):
@@ -348,7 +354,7 @@ def sun_sky_ratio(photo, gb: GBuffer, geom: Geometry, s, usable, camera=None, ra
         sky, bounce = photo_gather(photo, usable, gb, geom, camera, both, rays, seed)
     else:
         dirs = jnp.asarray(sphere_directions(sky_dirs, seed), jnp.float32)
-        sky = np.asarray(jax.jit(sky_visibility)(_points_surface(gb, both, geom), dirs, geom))
+        sky = np.asarray(sky_visibility_jit(_points_surface(gb, both, geom), dirs, geom))[: len(both)]
         bounce = np.zeros((len(both), 3))
     K = len(Li)
     sky_i, sky_j, b_i, b_j = sky[:K], sky[K:], bounce[:K], bounce[K:]
