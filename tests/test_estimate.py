@@ -132,7 +132,7 @@ def test_one_straight_shadow_edge_leaves_a_family_of_suns():
 
 def test_identifiability_of_a_covariance():
     s = np.array([0.0, 0.0, 1.0])
-    _, e1, e2 = dg._basis(s)
+    _, e1, e2 = dg.chart_basis(s)
     u = np.array([1.0, 2.0]) / math.sqrt(5)  # tangent-plane coordinates
     cov = math.radians(30) ** 2 * np.outer(u, u) + math.radians(0.2) ** 2 * np.eye(2)
     out = dg.identifiability(cov, s)
@@ -217,7 +217,7 @@ def test_known_sun_fixes_the_direction(yard_photo):
     np.testing.assert_allclose(fit.ratio, np.asarray(TRUE.sun_irradiance[0]) / np.asarray(TRUE.ambient), rtol=0.05)
     # a prior 3 degrees off: 0.01 degrees wide it wins over the shadows (which place the sun to a
     # few tenths of a degree here), 10 degrees wide the shadows win
-    off = SUN + math.tan(math.radians(3.0)) * dg._basis(SUN)[1]
+    off = SUN + math.tan(math.radians(3.0)) * dg.chart_basis(SUN)[1]
     off /= np.linalg.norm(off)
     narrow = fit_scene_lighting(photo, gb, geom, usable=np.asarray(gb.valid), sun=off, sun_std_deg=0.01)
     assert angle_deg(narrow.sun_direction, off) < 0.1 and "prior" in narrow.diagnostics["sun_from"]

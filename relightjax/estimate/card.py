@@ -38,7 +38,7 @@ def _design(data: CardData, geom: Geometry, s):
     L = np.asarray(data.L, np.float64)
     rho = np.asarray(data.albedo, np.float64)
     s32 = jnp.asarray(s, jnp.float32)
-    term = np.asarray(dg._sun(data.surf, s32, geom), np.float64)
+    term = np.asarray(dg.sun_term_jit(data.surf, s32, geom), np.float64)
     ind = data.indirect
     if ind is None:
         sky, bounce, hid = np.ones_like(L), np.zeros_like(L), np.zeros_like(L)

@@ -32,12 +32,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..irradiance import sun_term
-
-_sun = jax.jit(sun_term, static_argnames=("shadows",))
 from ..shadow import orthonormal_basis
 
-__all__ = ["EDGE_PX", "FAMILY_DEG", "sandwich_covariance", "edge_resolution", "identifiability",
-           "direction_summary", "outlier_faces", "card_faces", "scene_uncertainty"]
+__all__ = ["EDGE_PX", "FAMILY_DEG", "chart_basis", "sun_term_jit", "sandwich_covariance", "edge_resolution",
+           "identifiability", "direction_summary", "outlier_faces", "card_faces", "scene_uncertainty"]
 
 EDGE_PX = 0.08  # 1-sigma shadow-edge position error, pixels (calibrated: module docstring)
 # the sun/sky ratio's model-error floor (relative, 1 sigma): the pairs' bootstrap counts only their
@@ -46,6 +44,8 @@ RATIO_REL_FLOOR = 0.12
 FAMILY_DEG = 10.0  # a direction axis this uncertain (1 sigma) is "not identified"
 TILE = 16
 H_DEG = 2.0  # the sun step of edge_resolution: edges move a few pixels (sub-pixel steps flip too few to count)
+
+sun_term_jit = jax.jit(sun_term, static_argnames=("shadows",))  # compiled once for every host-side fit here
 
 
 def tiles_of(pix: np.ndarray, tile: int = TILE) -> np.ndarray:
@@ -73,8 +73,10 @@ def sandwich_covariance(J: np.ndarray, r: np.ndarray, cluster: np.ndarray, n_par
     return Ai @ B @ Ai * dof_scale, s * s * Ai
 
 
-def _basis(s):
-    """``s`` and the tangent basis the card fit's chart uses (:func:`~relightjax.shadow.orthonormal_basis`)."""
+def chart_basis(s):
+    """``s`` and the tangent basis ``(e1, e2)`` the card fit's chart uses, float64: Duff's
+    :func:`~relightjax.shadow.orthonormal_basis` of float32 ``s`` (as the fit evaluates it),
+    re-orthonormalised in float64 (``e2 = +-s x e1``, the sign of Duff's ``e2``)."""
     s = np.asarray(s, np.float64) / np.linalg.norm(s)
     e1, e2 = (np.asarray(v, np.float64) for v in orthonormal_basis(jnp.asarray(s, jnp.float32)))
     e1 = e1 - (e1 @ s) * s
@@ -89,16 +91,16 @@ def edge_resolution(surf, geom, s, h_deg: float = H_DEG, stride: int = 1):
     term changes sign when the sun moves by ``+-h_deg`` along ``e1, e2, (e1 +- e2)/sqrt 2`` (the
     tangent basis of :func:`_basis`), counting only samples facing the sun (``cos > 0.1``: cast
     shadows, not the terminator)."""
-    s, e1, e2 = _basis(s)
+    s, e1, e2 = chart_basis(s)
     h = math.radians(h_deg)
-    lit0 = np.asarray(_sun(surf, jnp.asarray(s, jnp.float32), geom)) > 0
+    lit0 = np.asarray(sun_term_jit(surf, jnp.asarray(s, jnp.float32), geom)) > 0
     facing = np.asarray(jnp.asarray(s, jnp.float32) @ surf.normal) > 0.1
     flips = []
     for a in (e1, e2, (e1 + e2) / math.sqrt(2), (e1 - e2) / math.sqrt(2)):
         n = 0.0
         for sign in (1.0, -1.0):
             d = s + sign * math.tan(h) * a
-            lit = np.asarray(_sun(surf, jnp.asarray(d / np.linalg.norm(d), jnp.float32), geom)) > 0
+            lit = np.asarray(sun_term_jit(surf, jnp.asarray(d / np.linalg.norm(d), jnp.float32), geom)) > 0
             n += 0.5 * np.sum((lit != lit0) & facing)
         flips.append(n * stride * stride)
     return np.asarray(flips, np.float64), lit0
@@ -137,7 +139,7 @@ def identifiability(cov2: np.ndarray, s, family_deg: float = FAMILY_DEG) -> dict
     """From a tangent-plane direction covariance (radians^2, basis of :func:`_basis`): the 1-sigma
     axes in degrees, and whether the sun is identified; if one axis is longer than
     ``family_deg``, the family's direction (a unit world vector tangent to the sphere at ``s``)."""
-    s, e1, e2 = _basis(s)
+    s, e1, e2 = chart_basis(s)
     w, V = np.linalg.eigh(np.asarray(cov2, np.float64))
     w = np.maximum(w, 0.0)
     std = np.degrees(np.sqrt(w))
@@ -159,7 +161,7 @@ def direction_summary(cov_noise: np.ndarray, cov_res: np.ndarray | None, s) -> d
     big = lambda c: float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(c).max(), 0.0))))  # noqa: E731
     out = {"sun_std_deg": big(cov), "sun_std_noise_deg": big(cov_noise),
            "sun_std_resolution_deg": None if cov_res is None else big(cov_res),
-           "sun_covariance_tangent": cov.tolist(), "tangent_basis": [v.tolist() for v in _basis(s)[1:]],
+           "sun_covariance_tangent": cov.tolist(), "tangent_basis": [v.tolist() for v in chart_basis(s)[1:]],
            "cov_noise_tangent": np.asarray(cov_noise, np.float64).tolist(),
            "cov_resolution_unit_tangent": None if cov_res is None else (np.asarray(cov_res) / EDGE_PX ** 2).tolist()}
     out.update(identifiability(cov, s))
@@ -169,7 +171,7 @@ def direction_summary(cov_noise: np.ndarray, cov_res: np.ndarray | None, s) -> d
 def combine_prior(s, cov2, prior, prior_std_deg: float):
     """The product of the data's Gaussian (at ``s``, tangent covariance ``cov2``) and an isotropic
     prior at ``prior`` of ``prior_std_deg``: ``(direction, posterior covariance)``."""
-    s, e1, e2 = _basis(s)
+    s, e1, e2 = chart_basis(s)
     p = np.asarray(prior, np.float64) / np.linalg.norm(prior)
     tp = np.array([p @ e1, p @ e2]) / max(p @ s, 1e-9)
     Pi = np.eye(2) / math.radians(prior_std_deg) ** 2
@@ -181,7 +183,7 @@ def combine_prior(s, cov2, prior, prior_std_deg: float):
 
 def mahalanobis_deg(s_est, s_true, cov2) -> float:
     """The direction error in units of sigma (the 2-D Mahalanobis distance in the tangent plane)."""
-    s, e1, e2 = _basis(s_est)
+    s, e1, e2 = chart_basis(s_est)
     t = np.asarray(s_true, np.float64) / np.linalg.norm(s_true)
     d = np.array([t @ e1, t @ e2]) / max(t @ s, 1e-9)
     return float(np.sqrt(d @ np.linalg.pinv(np.asarray(cov2)) @ d))
@@ -238,7 +240,7 @@ def outlier_faces(data, geom, s, face, names, threshold: float = 0.25, min_pixel
     w = np.asarray(data.weight, np.float64).copy()
     L = np.asarray(data.L, np.float64)
     rho = np.asarray(data.albedo, np.float64)
-    term = np.asarray(_sun(data.surf, jnp.asarray(s, jnp.float32), geom), np.float64)
+    term = np.asarray(sun_term_jit(data.surf, jnp.asarray(s, jnp.float32), geom), np.float64)
     ind = data.indirect
     if ind is None:
         sky, bounce, hid = np.ones_like(L), np.zeros_like(L), np.zeros_like(L)
