@@ -13,7 +13,10 @@ bake's sky and sun-disc samples (:mod:`relightjax.irradiance`) and indirect ligh
 
 The jitted per-frame code builds its light-space frames with
 :func:`relightjax.shadow.orthonormal_basis` (branch-free, for JAX); these are its host twins for
-sample patterns, where a branch costs nothing.
+sample patterns, where a branch costs nothing. Two frames stay apart on purpose: the card fit's
+tangent chart is Duff's basis itself (:func:`relightjax.estimate.diagnostics.chart_basis`, so its
+covariances are in the fit's own axes), and :func:`tangent_frame`'s x/y-axis convention fixes
+the sample patterns (changing it would rotate every sky and spiral sample set).
 """
 
 from __future__ import annotations
