@@ -25,6 +25,7 @@ Policy (documented in ``docs/method.md`` and tested):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -35,6 +36,7 @@ from jaxtyping import Array, Bool, Float
 
 from .bake import Bake, point_light_internal, surface_from_gbuffer
 from .errors import NumericalError
+from .footprint import FrameFootprint, PixelRays, point_term_footprint, sun_term_footprint
 from .geometry import Geometry
 from .irradiance import Surface, combine, point_term, sun_term
 from .lights import Lighting
@@ -59,7 +61,8 @@ class Relighter(eqx.Module):
     estimate of albedo/pi, ``photo (3, Np)``, ``irradiance_o (3, Np)``, ``sky (Np,)``,
     ``samples`` the surface samples (:attr:`surf` is the same without the padding),
     ``reliable (N,)``, ``delta (3,)``; original lights' parameters and unit terms ``(S0, Np)``,
-    ``(P0, Np)``.
+    ``(P0, Np)``. ``footprint`` (static) and ``rays``: the frame's footprint mode at a new
+    light's shadow edges (:mod:`relightjax.footprint`; None: centre samples only).
     """
 
     albedo: Float[Array, "3 N"]
@@ -78,28 +81,36 @@ class Relighter(eqx.Module):
     shape: tuple[int, int] = eqx.field(static=True)
     transport: "Transport | None" = None
     indirect_o: Float[Array, "L0 3 N"] | None = None
+    rays: PixelRays | None = None
+    footprint: FrameFootprint | None = eqx.field(static=True, default=None)
 
     @staticmethod
     def build(photo: Float[Array, "H W 3"], gb: GBuffer, geom: Geometry, baked: Bake,
               clip_level: float | None = None, photo_invalid: np.ndarray | None = None,
-              surf: Surface | None = None) -> "Relighter":
+              surf: Surface | None = None, camera=None,
+              footprint: FrameFootprint | None = None) -> "Relighter":
         """Build from the linear photo ``(H, W, 3)``, its G-buffer and the bake of ``I_o``.
 
         ``clip_level``: photo values at or above it (any channel) count as clipped (use ~0.99
         for 8/16-bit sources, None for HDR). ``photo_invalid (H, W)``: pixels known bad.
         ``surf``: the G-buffer's samples if already made (the bake's), else built here.
+        ``camera`` and ``footprint``: the G-buffer's camera and the frame's footprint mode
+        (:class:`~relightjax.footprint.FrameFootprint`; both needed for it, else centre samples).
         """
         H, W = gb.shape
         L = np.asarray(photo, np.float32).reshape(-1, 3)
         if L.shape[0] != H * W:
             raise ValueError(f"photo has {L.shape[0]} pixels, the G-buffer {H}x{W}")
         lo = baked.lighting
-        return Relighter.from_samples(
+        r = Relighter.from_samples(
             L, surface_from_gbuffer(gb, geom) if surf is None else surf, np.asarray(gb.part).reshape(-1), geom, lo,
             np.asarray(baked.irradiance).reshape(-1, 3), np.asarray(baked.sky).reshape(-1),
             np.asarray(baked.sun_terms).reshape(lo.num_suns, H * W),
             np.asarray(baked.point_terms).reshape(lo.num_points, H * W), (H, W),
             clip_level=clip_level, photo_invalid=photo_invalid, indirect=baked.indirect)
+        if footprint is None or camera is None:
+            return r
+        return dataclasses.replace(r, rays=PixelRays.of_camera(camera, geom), footprint=footprint)
 
     @staticmethod
     def from_samples(L, surf: Surface, part, geom: Geometry, lo: Lighting, Io, sky, sun_terms, point_terms,
@@ -164,7 +175,8 @@ class Relighter(eqx.Module):
 
     def __call__(self, lighting: Lighting, return_aux: bool = False):
         """Relit image ``(H, W, 3)`` float32 linear; with ``return_aux`` also a dict with
-        ``irradiance (H, W, 3)`` (``I_r``), ``ratio (H, W, 3)`` and ``reliable (H, W)``.
+        ``irradiance (H, W, 3)`` (``I_r``), ``ratio (H, W, 3)``, ``reliable (H, W)`` and the
+        footprint counts of :meth:`irradiance_stats`.
 
         A non-finite light parameter raises :class:`~relightjax.errors.NumericalError` (inside a
         caller's own jit/vmap/grad, JAX's runtime error carries the same sentence)."""
@@ -187,11 +199,30 @@ class Relighter(eqx.Module):
         A non-finite light parameter (NaN or Inf in any field of ``lighting``) is an error
         (``eqx.error_if``: an ``EquinoxRuntimeError`` when the frame runs), whatever the original
         lighting: it neither reaches the image as NaN nor silently contributes nothing."""
+        return self.irradiance_stats(lighting)[0]
+
+    def irradiance_stats(self, lighting: Lighting):
+        """``(I_r (3, Np), stats)``: :meth:`irradiance_padded` and the footprint mode's counts,
+        ``footprint_pixels`` (pixel x light refinements) and ``footprint_overflow`` (edge pixels
+        left at their centre sample, beyond the static budget); both 0 with the mode off."""
         lighting = check_finite(lighting)
         s = self.samples
 
         N = s.size
-        zero = lambda: jnp.zeros((N,), jnp.float32)
+        none = jnp.zeros((), jnp.int32)
+        zero = lambda: (jnp.zeros((N,), jnp.float32), none, none)
+        fp, shape, rays = self.footprint, self.shape, self.rays
+        on = fp is not None and rays is not None and s.size >= shape[0] * shape[1] > 0
+
+        def new_sun(d, a):
+            if on:
+                return sun_term_footprint(s, d, a, self.geom, shape, rays, fp)
+            return sun_term(s, d, self.geom), none, none
+
+        def new_point(pi):
+            if on:
+                return point_term_footprint(s, pi, self.geom, shape, rays, fp)
+            return point_term(s, pi, self.geom), none, none
 
         # every new light's term comes out of a lax.cond: XLA:CPU never fuses a cond's result
         # into its consumer, while a plain term was fused into the (H, W, 3) output and its whole
@@ -201,30 +232,32 @@ class Relighter(eqx.Module):
         # check_finite has passed: the cond is there for the fusion, not as a second rule.
         def sun(d, a):
             if self.sun_direction_o.shape[0] == 0:
-                return jax.lax.cond(jnp.all(jnp.isfinite(d)), lambda: sun_term(s, d, self.geom), zero)
+                return jax.lax.cond(jnp.all(jnp.isfinite(d)), lambda: new_sun(d, a), zero)
             same = jnp.all(self.sun_direction_o == d, -1) & (self.sun_diameter_o == a)
             k = jnp.argmax(same)
-            return jax.lax.cond(jnp.any(same), lambda: self.sun_terms_o[k], lambda: sun_term(s, d, self.geom))
+            return jax.lax.cond(jnp.any(same), lambda: (self.sun_terms_o[k], none, none), lambda: new_sun(d, a))
 
         def point(j):
             p = lighting.point_position[j]
             pi = point_light_internal(self.geom, lighting, j)
             if self.point_position_o.shape[0] == 0:
-                return jax.lax.cond(jnp.all(jnp.isfinite(pi)), lambda: point_term(s, pi, self.geom), zero)
+                return jax.lax.cond(jnp.all(jnp.isfinite(pi)), lambda: new_point(pi), zero)
             same = jnp.all(self.point_position_o == p, -1)
             k = jnp.argmax(same)
-            return jax.lax.cond(jnp.any(same), lambda: self.point_terms_o[k], lambda: point_term(s, pi, self.geom))
+            return jax.lax.cond(jnp.any(same), lambda: (self.point_terms_o[k], none, none), lambda: new_point(pi))
 
         # a static loop over the (few) lights: outside vmap each lax.cond really skips the
         # shadow test of a light that matches a baked one
         st = [sun(lighting.sun_direction[i], lighting.sun_angular_diameter_deg[i]) for i in range(lighting.num_suns)]
         pt = [point(j) for j in range(lighting.num_points)]
-        st = jnp.stack(st) if st else jnp.zeros((0, N), jnp.float32)
-        pt = jnp.stack(pt) if pt else jnp.zeros((0, N), jnp.float32)
+        stats = {"footprint_pixels": sum((x[1] for x in st + pt), none),
+                 "footprint_overflow": sum((x[2] for x in st + pt), none)}
+        st = jnp.stack([x[0] for x in st]) if st else jnp.zeros((0, N), jnp.float32)
+        pt = jnp.stack([x[0] for x in pt]) if pt else jnp.zeros((0, N), jnp.float32)
         direct = combine(lighting.ambient, self.sky, lighting.sun_irradiance, st, lighting.point_intensity, pt)
         if self.transport is None:
-            return direct
-        return direct + self._indirect(lighting)
+            return direct, stats
+        return direct + self._indirect(lighting), stats
 
     def _indirect(self, lighting: Lighting) -> Float[Array, "3 N"]:
         """Indirect irradiance at the pixels: the cached unit terms of lights that match an
@@ -287,11 +320,11 @@ def check_finite(lighting: Lighting) -> Lighting:
 def _relight(r: Relighter, lighting: Lighting, return_aux: bool):
     H, W = r.shape
     img = lambda x: jnp.moveaxis(x[:, :H * W].reshape(3, H, W), 0, -1)  # (3, Np) -> (H, W, 3), fused
-    Ir = r.irradiance_padded(lighting)
+    Ir, stats = r.irradiance_stats(lighting)
     relit = jnp.where(r.samples.valid[None, :], r.albedo * Ir, r.photo)
     if not return_aux:
         return img(relit)
     d = r.delta[:, None]
     ratio = jnp.where(r.samples.valid[None, :], (Ir + d) / (r.irradiance_o + d), 1.0)
-    aux = {"irradiance": img(Ir), "ratio": img(ratio), "reliable": r.reliable.reshape(H, W)}
+    aux = {"irradiance": img(Ir), "ratio": img(ratio), "reliable": r.reliable.reshape(H, W), **stats}
     return img(relit), aux
