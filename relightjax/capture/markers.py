@@ -133,6 +133,7 @@ def detect(gray: np.ndarray, spec: MarkersFile, detect_pixels: float = DETECT_PI
     gray = np.ascontiguousarray(gray, np.uint8)
     H, W = gray.shape
     scale = min(1.0, float(np.sqrt(detect_pixels / (H * W))))
+    # the detector wants 8-bit grey, so cv2 directly (the float photo's resampling: scene.resize_area)
     small = gray if scale == 1.0 else cv2.resize(gray, (round(W * scale), round(H * scale)),
                                                  interpolation=cv2.INTER_AREA)
     sx, sy = W / small.shape[1], H / small.shape[0]

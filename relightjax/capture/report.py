@@ -19,35 +19,13 @@ __all__ = ["report", "overlay", "feature_edges", "vertex_reprojection_rms", "ref
 
 def feature_edges(vertices, faces, crease_deg: float = 20.0) -> np.ndarray:
     """Edges ``(E, 2, 3) float64`` (world segments) of a triangle mesh whose faces meet at more
-    than ``crease_deg``, or that bound one face only. Vertices are welded by position first (a
+    than ``crease_deg``, or that bound one face only: the sharp rows of
+    :func:`~relightjax.capture.edges.edge_table` (vertices welded by position first: a
     flat-shaded mesh stores each face's corners apart)."""
-    V = np.asarray(vertices, np.float64)
-    F = np.asarray(faces, np.int64)
-    if len(F) == 0:
-        return np.zeros((0, 2, 3))
-    scale = max(float(np.abs(V).max()), 1e-30)
-    key = np.round(V / (scale * 1e-9)).astype(np.int64)
-    _, weld = np.unique(key, axis=0, return_inverse=True)
-    weld = weld.reshape(-1)
-    Fw = weld[F]
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    e = np.concatenate([Fw[:, [0, 1]], Fw[:, [1, 2]], Fw[:, [2, 0]]])
-    pos = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    face = np.tile(np.arange(len(F)), 3)
-    e_sorted = np.sort(e, axis=1)
-    keep_deg = e_sorted[:, 0] != e_sorted[:, 1]
-    e_sorted, pos, face = e_sorted[keep_deg], pos[keep_deg], face[keep_deg]
-    uniq, inv, counts = np.unique(e_sorted, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    # the largest normal angle among the faces sharing each edge (first face vs. each other one)
-    first = np.full(len(uniq), -1)
-    first[inv[::-1]] = face[::-1]
-    cosang = np.ones(len(uniq))
-    np.minimum.at(cosang, inv, np.einsum("ij,ij->i", n[face], n[first[inv]]))
-    sharp = (counts == 1) | (cosang < np.cos(np.radians(crease_deg)))
-    _, rep = np.unique(inv, return_index=True)
-    return V[pos[rep[sharp]]]
+    from .visible_edges import edge_table
+
+    a, b, _, _, sharp = edge_table(vertices, faces, crease_deg)
+    return np.stack([a[sharp], b[sharp]], 1)
 
 
 def _project_segments(seg, camera, near: float, pieces: int):
@@ -78,14 +56,15 @@ def overlay(photo_bgr: np.ndarray, mesh, camera, pixel=None, reprojected=None, *
     at most ``max_width`` columns, the mesh's visible feature edges in yellow, ``pixel (N, 2)``
     detected points as green circles and ``reprojected (N, 2)`` as red crosses (full-size pixel
     units). ``depth``: a depth buffer of the mesh for ``camera``
-    (:func:`relightjax.capture.edges._depth_buffer`; else rasterised here); ``hidden``: draw the
+    (:func:`relightjax.capture.visible_edges.depth_buffer`; else rasterised here); ``hidden``: draw the
     hidden edges too (every feature edge, no rasterisation)."""
     import cv2
 
-    from .edges import visible_edge_samples
+    from .visible_edges import visible_edge_samples
 
     H, W = photo_bgr.shape[:2]
     s = min(1.0, max_width / W)
+    # an 8-bit display copy, so cv2 directly; the float photo's resampling is scene.resize_area
     img = photo_bgr if s == 1.0 else cv2.resize(photo_bgr, (round(W * s), round(H * s)), interpolation=cv2.INTER_AREA)
     img = np.ascontiguousarray(img.copy())
     thick = max(1, round(img.shape[1] / 1000))
@@ -110,7 +89,7 @@ def overlay(photo_bgr: np.ndarray, mesh, camera, pixel=None, reprojected=None, *
         # samples one overlay pixel apart; consecutive visible samples of one edge are joined
         smp = visible_edge_samples(mesh, camera, step_px=1.0 / s, crease_deg=crease_deg, depth=depth)
         if len(smp.world):
-            from .edges import project_points
+            from .visible_edges import project_points
 
             q = project_points(smp.world, camera)
             join = smp.visible[:-1] & smp.visible[1:] & (smp.edge[:-1] == smp.edge[1:])
