@@ -216,15 +216,15 @@ def mitsuba_peer(scene, lighting, r, occ_ours, frames):
     part = rm.Part("scene", mesh, (1.0, 1.0, 1.0))
     desc = rm.SceneDescription(parts=[part], camera=cam, original={})
     sd = np.asarray(lighting.sun_direction, np.float64)
-    light = rm._check_lighting({
+    light = rm.check_lighting({
         "ambient": [float(x) for x in np.asarray(lighting.ambient)],
         "lights": [{"type": "sun", "direction": [float(x) for x in d], "irradiance": [float(x) for x in e],
                     "angular_diameter_deg": 0.0} for d, e in zip(sd, np.asarray(lighting.sun_irradiance))]})
 
     def load(ambient=True):
-        sdict = {"type": "scene", "integrator": {"type": "direct"}, "sensor": rm._sensor(cam, 1, sampler="independent"),
-                 "part0": rm._mesh(part, white=True)}
-        sdict.update(rm._emitters(light, desc, ambient=ambient, lights=True))
+        sdict = {"type": "scene", "integrator": {"type": "direct"}, "sensor": rm.sensor(cam, 1, sampler="independent"),
+                 "part0": rm.mitsuba_mesh(part, white=True)}
+        sdict.update(rm.emitters(light, desc, ambient=ambient, lights=True))
         return mi.load_dict(sdict)
 
     t0 = time.perf_counter()

@@ -62,7 +62,7 @@ def main() -> None:
     c = desc.camera
     with open(os.path.join(out, "K.yaml"), "w") as fh:
         yaml.safe_dump({"K": c.K().tolist(), "width": c.width, "height": c.height}, fh)
-    original = rm._check_lighting(desc.original)
+    original = rm.check_lighting(desc.original)
     cams = {"true": None}
     for name, kw in (("focal_estimated", {}), ("K_given", {"intrinsics": os.path.join(out, "K.yaml")}),
                      ("focal_estimated_edges", {"refine": "edges"}),
@@ -81,7 +81,7 @@ def main() -> None:
     with open(tpath, "w") as fh:
         yaml.safe_dump(true_yaml, fh, sort_keys=False)
     cams["true"] = tpath
-    target = parse_lighting(rm._check_lighting(desc.targets["sun_moved"]), "sun_moved", "")
+    target = parse_lighting(rm.check_lighting(desc.targets["sun_moved"]), "sun_moved", "")
     result = {}
     for name, path in cams.items():
         scene = load_scene(path)

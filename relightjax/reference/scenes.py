@@ -252,7 +252,7 @@ def printed_aruco(image_u8: np.ndarray, to_world, size_xy, margin: float = 0.0,
     P = np.c_[B, np.zeros(4), np.ones(4)] @ T.T
     uv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], np.float64)  # trimesh: v = 0 is the bottom row
     # winding: front normal along -z of the board frame (x cross y = +z points into the sheet)
-    mesh = shapes._mesh(P[:, :3], [[0, 2, 1], [0, 3, 2]], uv)
+    mesh = shapes.textured_mesh(P[:, :3], [[0, 2, 1], [0, 3, 2]], uv)
     return rm.Part(name, mesh, tex)
 
 

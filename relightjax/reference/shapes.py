@@ -12,7 +12,8 @@ import numpy as np
 import trimesh
 
 
-def _mesh(vertices, faces, uv) -> trimesh.Trimesh:
+def textured_mesh(vertices, faces, uv) -> trimesh.Trimesh:
+    """A ``trimesh.Trimesh`` of these vertices, faces and per-vertex ``uv`` as given (``process=False``)."""
     return trimesh.Trimesh(
         vertices=np.asarray(vertices, np.float64),
         faces=np.asarray(faces, np.int64),
@@ -26,7 +27,7 @@ def quad(p0, p1, p2, p3, tile: float = 1.0) -> trimesh.Trimesh:
     P = np.asarray([p0, p1, p2, p3], np.float64)
     su = np.linalg.norm(P[1] - P[0]) / tile
     sv = np.linalg.norm(P[3] - P[0]) / tile
-    return _mesh(P, [[0, 1, 2], [0, 2, 3]], [[0, 0], [su, 0], [su, sv], [0, sv]])
+    return textured_mesh(P, [[0, 1, 2], [0, 2, 3]], [[0, 0], [su, 0], [su, sv], [0, sv]])
 
 
 def rect(centre, u_axis, v_axis, size_u: float, size_v: float, tile: float = 1.0) -> trimesh.Trimesh:
@@ -47,7 +48,7 @@ def triangle(p0, p1, p2, tile: float = 1.0) -> trimesh.Trimesh:
     n = np.cross(P[1] - P[0], P[2] - P[0])
     f = np.cross(n / np.linalg.norm(n), e)
     uv = np.stack([(P - P[0]) @ e, (P - P[0]) @ f], axis=1) / tile
-    return _mesh(P, [[0, 1, 2]], uv)
+    return textured_mesh(P, [[0, 1, 2]], uv)
 
 
 def box(centre, size, tile: float = 1.0, bottom: bool = False) -> trimesh.Trimesh:
@@ -76,7 +77,7 @@ def concatenate(meshes) -> trimesh.Trimesh:
         F.append(np.asarray(m.faces) + n)
         UV.append(np.asarray(m.visual.uv))
         n += len(m.vertices)
-    return _mesh(np.concatenate(V), np.concatenate(F), np.concatenate(UV))
+    return textured_mesh(np.concatenate(V), np.concatenate(F), np.concatenate(UV))
 
 
 def calibration_card(x: float, y: float, size: float = 0.3, lift: float = 0.003,
@@ -158,7 +159,7 @@ def unshared(mesh: trimesh.Trimesh, tile: float = 1.0, drop_facing=None, drop_be
         F = F[~drop]
     Vu = V[F].reshape(-1, 3)
     Fu = np.arange(len(Vu)).reshape(-1, 3)
-    return _mesh(Vu, Fu, triplanar_uv(Vu, Fu, tile))
+    return textured_mesh(Vu, Fu, triplanar_uv(Vu, Fu, tile))
 
 
 def icosphere(centre, radius: float, subdivisions: int = 3, tile: float = 1.0) -> trimesh.Trimesh:
@@ -184,7 +185,7 @@ def rotated_z(mesh: trimesh.Trimesh, angle_rad: float, about) -> trimesh.Trimesh
     ca, sa = np.cos(angle_rad), np.sin(angle_rad)
     R = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1]])
     V = (np.asarray(mesh.vertices) - c) @ R.T + c
-    return _mesh(V, np.asarray(mesh.faces), np.asarray(mesh.visual.uv))
+    return textured_mesh(V, np.asarray(mesh.faces), np.asarray(mesh.visual.uv))
 
 
 def grid(centre, u_axis, v_axis, size_u: float, size_v: float, n_u: int, n_v: int,
@@ -205,4 +206,4 @@ def grid(centre, u_axis, v_axis, size_u: float, size_v: float, n_u: int, n_v: in
     idx = np.arange((n_u + 1) * (n_v + 1)).reshape(n_u + 1, n_v + 1)
     p00, p10, p11, p01 = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
     F = np.concatenate([np.stack([p00, p10, p11], -1).reshape(-1, 3), np.stack([p00, p11, p01], -1).reshape(-1, 3)])
-    return _mesh(V, F, uv)
+    return textured_mesh(V, F, uv)
