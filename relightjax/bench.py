@@ -20,7 +20,6 @@ plus icospheres, for triangle-count sweeps) and the lighting variants.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -35,6 +34,7 @@ import numpy as np
 from .bake import BakeOptions
 from .errors import SceneError
 from .lights import Lighting
+from .sampling import tangent_frame
 from .scene import Scene
 from .timing import time_calls  # noqa: F401 - re-exported: benchmarks/ import it from here
 
@@ -107,8 +107,7 @@ def sun_moved(base: Lighting, up, degrees: float = SUN_MOVE_DEG) -> tuple[Lighti
     up = np.asarray(up, np.float64)
     up = up / np.linalg.norm(up)
     half = math.radians(degrees) / 2
-    side = np.cross(up, [1.0, 0, 0] if abs(up[0]) < 0.9 else [0, 1.0, 0])
-    side /= np.linalg.norm(side)
+    side = tangent_frame(up)[0]
     if base.num_suns == 0:
         d = (up + side) / math.sqrt(2.0)
         return Lighting(ambient=base.ambient, sun_direction=jnp.asarray(d[None], jnp.float32),
@@ -163,10 +162,10 @@ def point_added(base: Lighting, scene: Scene) -> Lighting:
 
 def scaled_scene(scene: Scene, megapixels: float, even: bool = True) -> Scene:
     """The same scene seen by the same camera at about ``megapixels`` MP (aspect ratio kept):
-    the camera :meth:`~relightjax.camera.Camera.resized` (per axis, pixel edges onto pixel
-    edges), the photo (and its invalid mask) resized by nearest neighbour. ``even``: round width and height to even numbers, as camera sensors do
-    (an odd pixel count makes XLA:CPU's shadow test 5-10x slower: ``docs/performance.md``)."""
-    import cv2
+    :func:`relightjax.scene.resized_scene`. ``even``: round width and height to even numbers, as
+    camera sensors do (an odd pixel count makes XLA:CPU's shadow test 5-10x slower:
+    ``docs/performance.md``)."""
+    from .scene import resized_scene
 
     if not (megapixels > 0 and math.isfinite(megapixels)):
         raise SceneError(f"expected a positive size in megapixels, got {megapixels!r}", key="--scale-mp")
@@ -174,10 +173,7 @@ def scaled_scene(scene: Scene, megapixels: float, even: bool = True) -> Scene:
     s = math.sqrt(megapixels * 1e6 / (cam.width * cam.height))
     q = 2 if even else 1
     W, H = max(q, q * round(cam.width * s / q)), max(q, q * round(cam.height * s / q))
-    camera = cam.resized(W, H)
-    photo = cv2.resize(np.asarray(scene.photo, np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
-    inval = cv2.resize(np.asarray(scene.photo_invalid, np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0
-    return dataclasses.replace(scene, camera=camera, photo=photo, photo_invalid=inval)
+    return resized_scene(scene, W, H)
 
 
 def synthetic_scene(n_spheres: int, subdivisions: int, width: int = 640, height: int = 480) -> Scene:

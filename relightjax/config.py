@@ -142,6 +142,20 @@ class Context:
             if d[k] is None:
                 self.fail(join_key(prefix, k), "required key is null (expected a value)")
 
+    def records(self, value, key: str, what: str, fields) -> list:
+        """``value`` (``None``: none) as ``[(dotted key, mapping), ...]``: a list of mappings,
+        each with exactly the keys ``fields``; ``what`` names the list's items in the error."""
+        if value is None:
+            return []
+        if not isinstance(value, (list, tuple)):
+            self.fail(key, f"expected a list of {what}, got {describe(value)}")
+        out = []
+        for i, item in enumerate(value):
+            k = f"{key}[{i}]"
+            self.keys(self.mapping(item, k), fields, fields, k)
+            out.append((k, item))
+        return out
+
     def number(self, v, key: str, what: str = "a finite number") -> float:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             self.fail(key, f"expected {what}, got {describe(v)}")

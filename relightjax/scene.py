@@ -35,8 +35,8 @@ from .io import atomic_path, image_orientation, read_image, read_mask
 from .lights import Lighting
 from .mesh import Mesh, load_mesh
 
-__all__ = ["Calibration", "Scene", "load_scene", "load_lighting", "parse_lighting", "parse_camera", "save_lighting",
-           "lighting_to_yaml_dict"]
+__all__ = ["Calibration", "Scene", "load_scene", "load_lighting", "parse_lighting", "parse_camera",
+           "parse_distortion", "resize_area", "resized_scene", "save_lighting", "lighting_to_yaml_dict"]
 
 _TOP_KEYS = ("mesh", "image", "image_colorspace", "camera", "lighting", "calibration", "reflectance", "capture")
 _CAMERA_KEYS = ("width", "height", "K", "world_to_camera", "dist")
@@ -198,18 +198,23 @@ def _parse_camera(ctx: _Ctx, value) -> Camera:
                  f"(|R R^T - I| = {err:.2g} > {_ROT_TOL:g}); it is not orthonormalised for you")
     if np.linalg.det(R) < 0:
         ctx.fail("camera.world_to_camera", "expected a rotation, got a reflection (det R = -1)")
-    dist = np.zeros(0)
-    if d.get("dist") is not None:
-        v = d["dist"]
-        n = len(v) if isinstance(v, (list, tuple)) else -1
-        if n not in _DIST_SIZES:
-            ctx.fail("camera.dist", f"expected a list of 4, 5, 8 or 12 OpenCV distortion "
-                     f"coefficients [k1, k2, p1, p2, k3, ...], got {_desc(v)}")
-        dist = ctx.vector(v, n, "camera.dist", "(OpenCV distortion coefficients)") if n else dist
+    dist = parse_distortion(ctx, d.get("dist"), "camera.dist")
     try:
         return Camera.from_world_to_camera(K, M, width, height, dist)
     except SceneError as exc:
         ctx.fail(exc.key or "camera", exc.detail)
+
+
+def parse_distortion(ctx: _Ctx, value, key: str) -> np.ndarray:
+    """OpenCV distortion coefficients ``[k1, k2, p1, p2, k3, ...]`` (4, 5, 8 or 12 of them, what
+    :class:`~relightjax.camera.Camera` supports) as ``(n,) float64``; ``None`` or ``[]``: none."""
+    if value is None:
+        return np.zeros(0)
+    n = len(value) if isinstance(value, (list, tuple)) else -1
+    if n not in _DIST_SIZES:
+        ctx.fail(key, f"expected a list of 4, 5, 8 or 12 OpenCV distortion coefficients "
+                 f"[k1, k2, p1, p2, k3, ...], got {_desc(value)}")
+    return ctx.vector(value, n, key, "(OpenCV distortion coefficients)") if n else np.zeros(0)
 
 
 def _parse_capture(ctx: _Ctx, value) -> dict:
@@ -272,6 +277,29 @@ def _wrap(ctx: _Ctx, key: str, fn, *args, **kwargs):
         return fn(*args, **kwargs)
     except SceneError as exc:
         ctx.fail(key, str(exc).rstrip("."))
+
+
+def resized_scene(scene: Scene, width: int, height: int) -> Scene:
+    """``scene`` seen at ``width x height``: the camera :meth:`~relightjax.camera.Camera.resized`
+    (pixel edges onto pixel edges), the photo area-averaged (``cv2.INTER_AREA``: at a factor
+    1/k each coarse pixel is the mean of its k x k fine pixels; bilinear when enlarging), a
+    pixel invalid where any part of it was, the calibration mask where more than half of it was."""
+    cal = scene.calibration
+    if cal is not None and cal.mask is not None:
+        cal = dataclasses.replace(cal, mask=resize_area(cal.mask, width, height) > 0.5)
+    return dataclasses.replace(scene, camera=scene.camera.resized(width, height),
+                               photo=resize_area(scene.photo, width, height),
+                               photo_invalid=resize_area(scene.photo_invalid, width, height) > 0, calibration=cal)
+
+
+def resize_area(img, width: int, height: int) -> np.ndarray:
+    """``img (H, W[, C])`` resampled to ``(height, width[, C]) float32`` by area averaging
+    (``cv2.INTER_AREA``; bilinear when enlarging), the photo's resampling wherever a scene
+    changes resolution (its ground truths included)."""
+    import cv2
+
+    out = cv2.resize(np.ascontiguousarray(img, np.float32), (int(width), int(height)), interpolation=cv2.INTER_AREA)
+    return out.reshape(int(height), int(width), *np.shape(img)[2:])
 
 
 def load_scene(path) -> Scene:

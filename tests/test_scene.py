@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
@@ -16,7 +17,7 @@ from relightjax.errors import SceneError
 from relightjax.io import srgb_to_linear, write_image
 from relightjax.lights import Lighting
 from relightjax.scene import (lighting_to_yaml_dict, load_lighting, load_scene, parse_lighting,
-                              save_lighting)
+                              resized_scene, save_lighting)
 
 W, H = 8, 6
 OBJ = """\
@@ -81,6 +82,26 @@ def write_yaml(folder, d, name="scene.yaml"):
 @pytest.fixture
 def bundle(tmp_path):
     return make_bundle(tmp_path / "bundle")
+
+
+def test_resized_scene_at_half_is_the_two_by_two_block_mean(bundle):
+    # area averaging at an integer factor: each coarse pixel is its block's mean; a coarse pixel
+    # is invalid if any fine one is, in the calibration mask if most of it is; pixel edges map
+    # onto pixel edges, c' = (c + 0.5) / 2 - 0.5
+    s = load_scene(write_yaml(bundle, valid_dict()))
+    inv = np.zeros((H, W), bool)
+    inv[1, 2] = True
+    s = dataclasses.replace(s, photo_invalid=inv)
+    r = resized_scene(s, W // 2, H // 2)
+
+    def blocks(x):
+        return np.asarray(x, np.float64).reshape(H // 2, 2, W // 2, 2, *np.shape(x)[2:]).mean((1, 3))
+
+    np.testing.assert_allclose(r.photo, blocks(s.photo), rtol=1e-6)
+    np.testing.assert_array_equal(r.photo_invalid, blocks(inv) > 0)
+    assert r.photo_invalid.sum() == 1
+    np.testing.assert_array_equal(r.calibration.mask, blocks(s.calibration.mask) > 0.5)
+    np.testing.assert_allclose(r.camera.K[:2, 2], (s.camera.K[:2, 2] + 0.5) / 2 - 0.5, rtol=1e-12)
 
 
 # ----------------------------------------------------------------------------- loading

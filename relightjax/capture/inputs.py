@@ -28,7 +28,6 @@ _MARKER_KEYS = ("id", "corners")
 _BOARD_KEYS = ("type", "squares", "square_length", "marker_length", "to_world")
 _POINT_KEYS = ("pixel", "world")
 _INTRINSICS_KEYS = ("K", "width", "height", "dist")
-_DIST_SIZES = (0, 4, 5, 8, 12)
 _RIGID_TOL = 1e-4
 
 
@@ -148,13 +147,7 @@ def load_markers(path) -> MarkersFile:
         owner[i] = where
 
     markers = []
-    raw = d.get("markers") or []
-    if not isinstance(raw, (list, tuple)):
-        ctx.fail("markers", f"expected a list of markers, got {describe(raw)}")
-    for i, item in enumerate(raw):
-        k = f"markers[{i}]"
-        item = ctx.mapping(item, k)
-        ctx.keys(item, _MARKER_KEYS, _MARKER_KEYS, k)
+    for k, item in ctx.records(d.get("markers"), "markers", "markers", _MARKER_KEYS):
         mid = item["id"]
         if isinstance(mid, bool) or not isinstance(mid, int) or not 0 <= mid < dict_size:
             ctx.fail(f"{k}.id", f"expected a marker id from 0 to {dict_size - 1} ({name}), got {describe(mid)}")
@@ -170,13 +163,7 @@ def load_markers(path) -> MarkersFile:
         markers.append(MarkerSpec(int(mid), corners))
 
     boards = []
-    raw = d.get("boards") or []
-    if not isinstance(raw, (list, tuple)):
-        ctx.fail("boards", f"expected a list of boards, got {describe(raw)}")
-    for j, item in enumerate(raw):
-        k = f"boards[{j}]"
-        item = ctx.mapping(item, k)
-        ctx.keys(item, _BOARD_KEYS, _BOARD_KEYS, k)
+    for k, item in ctx.records(d.get("boards"), "boards", "boards", _BOARD_KEYS):
         ctx.choice(item["type"], f"{k}.type", ("charuco",))
         sq = item["squares"]
         if (not isinstance(sq, (list, tuple)) or len(sq) != 2
@@ -260,6 +247,9 @@ def _points_csv(ctx: Context, path: str):
 def load_intrinsics(path, width: int | None = None, height: int | None = None) -> Intrinsics:
     """Read INTRINSICS.yaml (the camera block without ``world_to_camera``); with ``width`` and
     ``height`` given (the photo's), a different size is an error."""
+    # lazily: scene pulls in the image and mesh readers
+    from ..scene import parse_distortion
+
     path = os.fspath(path)
     ctx = Context(path)
     d = load_yaml(path)
@@ -270,14 +260,7 @@ def load_intrinsics(path, width: int | None = None, height: int | None = None) -
         ctx.fail("K", "expected an OpenCV intrinsics matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
     if not (K[0, 0] > 0 and K[1, 1] > 0):
         ctx.fail("K", f"expected positive focal lengths fx, fy, got {K[0, 0]:g}, {K[1, 1]:g}")
-    dist = np.zeros(0)
-    if d.get("dist") is not None:
-        v = d["dist"]
-        n = len(v) if isinstance(v, (list, tuple)) else -1
-        if n not in _DIST_SIZES:
-            ctx.fail("dist", f"expected a list of 4, 5, 8 or 12 OpenCV distortion coefficients "
-                     f"[k1, k2, p1, p2, k3, ...], got {describe(v)}")
-        dist = ctx.vector(v, n, "dist", "(OpenCV distortion coefficients)") if n else dist
+    dist = parse_distortion(ctx, d.get("dist"), "dist")
     if width is not None and (w, h) != (width, height):
         ctx.fail("width", f"the intrinsics are for a {w}x{h} image but the photo is {width}x{height} "
                  "(width x height)")

@@ -8,7 +8,6 @@ PSNR against the bundle's ground truth).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
@@ -27,26 +26,13 @@ from .runs import write_json
 TIMING_FRAMES = 3
 
 
-def _resize(img: np.ndarray, w: int, h: int) -> np.ndarray:
-    import cv2
-
-    return cv2.resize(np.ascontiguousarray(img, np.float32), (w, h), interpolation=cv2.INTER_AREA)
-
-
 def scale_scene(scene, s: float):
-    """The scene seen by a camera downscaled by ``s <= 1``: :meth:`~relightjax.camera.Camera.resized`
-    (pixel centres stay at integer coordinates), the photo resized with ``cv2.INTER_AREA`` (masks: area > 1/2)."""
+    """The scene seen by a camera downscaled by ``s <= 1`` (:func:`relightjax.scene.resized_scene`)."""
+    from ..scene import resized_scene
+
     if s >= 1:
         return scene
-    cam = scene.camera
-    W, H = max(1, round(cam.width * s)), max(1, round(cam.height * s))
-    camera = cam.resized(W, H)
-    photo = _resize(scene.photo, W, H).reshape(H, W, 3)
-    invalid = _resize(scene.photo_invalid.astype(np.float32), W, H) > 0
-    cal = scene.calibration
-    if cal is not None and cal.mask is not None:
-        cal = dataclasses.replace(cal, mask=_resize(cal.mask.astype(np.float32), W, H) > 0.5)
-    return dataclasses.replace(scene, camera=camera, photo=photo, photo_invalid=invalid, calibration=cal)
+    return resized_scene(scene, max(1, round(scene.camera.width * s)), max(1, round(scene.camera.height * s)))
 
 
 def sweep_lightings(sw: dict, ambient) -> list:
@@ -76,7 +62,13 @@ def run(cfg: dict, path: str, open_run) -> None:
     from ..io import read_image, write_image
     from ..metrics import psnr_srgb, rel_l1
     from ..pipeline import estimate_lighting, prepare
-    from ..scene import lighting_to_yaml_dict, load_scene, parse_lighting, save_lighting
+    from ..scene import (
+        lighting_to_yaml_dict,
+        load_scene,
+        parse_lighting,
+        resize_area,
+        save_lighting,
+    )
     from ..specular import SpecularParams, glossy_relight
 
     timings: dict = {}
@@ -159,7 +151,7 @@ def run(cfg: dict, path: str, open_run) -> None:
         if cfg["metrics"] and t.get("gt"):
             gt = read_image(t["gt"])
             if gt.shape[:2] != (H, W):
-                gt = _resize(gt, W, H).reshape(H, W, 3)
+                gt = resize_area(gt, W, H)
             entry["gt"] = t["gt"]
             entry["psnr_vs_gt_db"] = psnr_srgb(img, gt, valid)
             entry["rel_l1_vs_gt"] = rel_l1(img, gt, valid)

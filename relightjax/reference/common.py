@@ -62,7 +62,9 @@ def srgb(img) -> np.ndarray:
 
 def box_down(x, k: int) -> np.ndarray:
     """Mean over ``k x k`` pixel blocks (the image at 1/k resolution, pixels box-filtered; a
-    remainder of rows or columns is dropped)."""
+    remainder of rows or columns is dropped). Kept beside :func:`relightjax.scene.resize_area`
+    for that remainder rule (coarse pixel ``j`` is exactly fine pixels ``k j .. k j + k - 1``);
+    where ``k`` divides the size the two agree to float32 rounding."""
     x = np.asarray(x, np.float32)
     if k == 1:
         return x
