@@ -17,17 +17,8 @@ one, it is never queued), one render runs at a time in a worker thread, and a fr
 while ``max_in_flight`` earlier frames are not yet acknowledged by the page (``ack``), so a burst
 of input never queues up work: a burst renders the first and the last parameters.
 
-Messages from the page (JSON objects; anything else is answered with ``{"type": "error"}`` and
-the session carries on):
-
-- ``{"type": "params", "seq": int, "params": {"lighting": LIGHTING, "mode": "relit" | "original"
-  | "ratio", "exposure": stops}}`` with ``LIGHTING`` the mapping of a lighting file (validated by
-  :func:`relightjax.scene.parse_lighting`, the same rules as a file);
-- ``{"type": "ack", "seq": int}``: the frame ``seq`` was painted;
-- ``{"type": "save_lighting"}`` / ``{"type": "save_image"}``: no other key; in particular never
-  a path: the file goes to the page as a download, or into the folder named when the session
-  was made (``save_dir``), under a name the session chooses;
-- ``{"type": "stats"}``: counters (frames rendered, by format).
+Messages from the page are checked by :mod:`relightjax.view.messages` (the protocol; its names
+are re-exported here).
 
 What the session sends: ``hello`` (image size, camera, the initial parameters), ``frame``
 (header + encoded image bytes), ``error``, ``download`` (header + file bytes), ``saved``,
@@ -39,7 +30,6 @@ from __future__ import annotations
 import concurrent.futures
 import datetime
 import functools
-import json
 import os
 import threading
 import time
@@ -55,12 +45,7 @@ import yaml
 from ..errors import SceneError
 from ..lights import Lighting
 from ..scene import lighting_to_yaml_dict, parse_lighting
-
-MODES = ("relit", "original", "ratio")
-EXPOSURE_RANGE = (-10.0, 10.0)
-_MESSAGE_KEYS = {"params": ("type", "seq", "params"), "ack": ("type", "seq"), "save_lighting": ("type",),
-                 "save_image": ("type",), "stats": ("type",)}
-_PARAM_KEYS = ("lighting", "mode", "exposure")
+from .messages import EXPOSURE_RANGE, MODES, MessageError, parse_message, parse_params  # noqa: F401 - re-exported
 
 Send = Callable[[dict, "bytes | None"], None]
 
@@ -89,64 +74,6 @@ def frame_u8(relighter, photo, lighting: Lighting, exposure, mode: str = "relit"
     lin = jnp.clip(jnp.nan_to_num(lin * jnp.exp2(exposure), nan=0.0), 0.0, 1.0)
     u8 = (_srgb_encode(lin) * 255.0 + 0.5).astype(jnp.uint8)
     return u8[..., ::-1] if bgr else u8
-
-
-class MessageError(ValueError):
-    """A message from the page that the session cannot use (answered with an error reply)."""
-
-
-def _number(v, what: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-        raise MessageError(f"{what}: expected a finite number, got {json.dumps(v)[:40]}")
-    return float(v)
-
-
-def parse_params(p) -> tuple[Lighting, dict]:
-    """Validate the ``params`` of a message: ``(Lighting, plain dict of the parameters)``."""
-    if not isinstance(p, dict):
-        raise MessageError("params: expected an object with keys lighting, mode, exposure")
-    extra = sorted(set(p) - set(_PARAM_KEYS))
-    if extra:
-        raise MessageError(f"params: unknown key {extra[0]!r} (expected {', '.join(_PARAM_KEYS)})")
-    if "lighting" not in p:
-        raise MessageError("params: missing key 'lighting'")
-    try:
-        lighting = parse_lighting(p["lighting"], "<message>", key_prefix="lighting")
-    except SceneError as e:
-        raise MessageError(str(e).removeprefix("<message>: ")) from None
-    mode = p.get("mode", "relit")
-    if mode not in MODES:
-        raise MessageError(f"params.mode: expected one of {', '.join(MODES)}, got {json.dumps(mode)[:40]}")
-    exposure = _number(p.get("exposure", 0.0), "params.exposure")
-    if not EXPOSURE_RANGE[0] <= exposure <= EXPOSURE_RANGE[1]:
-        raise MessageError(f"params.exposure: expected stops in [{EXPOSURE_RANGE[0]:g}, {EXPOSURE_RANGE[1]:g}], "
-                           f"got {exposure:g}")
-    return lighting, {"lighting": lighting_to_yaml_dict(lighting), "mode": mode, "exposure": exposure}
-
-
-def parse_message(raw) -> dict:
-    """A page message (JSON text or an already decoded object) checked against the protocol."""
-    if isinstance(raw, (bytes, bytearray)):
-        raise MessageError("expected a JSON text message, got binary data")
-    if isinstance(raw, str):
-        try:
-            raw = json.loads(raw)
-        except (ValueError, RecursionError):
-            raise MessageError("the message is not valid JSON") from None
-    if not isinstance(raw, dict):
-        raise MessageError("expected a JSON object with a 'type'")
-    kind = raw.get("type")
-    if kind not in _MESSAGE_KEYS:
-        raise MessageError(f"unknown message type {json.dumps(kind)[:40]} (expected one of {', '.join(_MESSAGE_KEYS)})")
-    extra = sorted(set(raw) - set(_MESSAGE_KEYS[kind]))
-    if extra:
-        why = " (the session chooses where files go)" if kind.startswith("save") else ""
-        raise MessageError(f"{kind}: unknown key {extra[0]!r}{why}")
-    if "seq" in _MESSAGE_KEYS[kind]:
-        seq = raw.get("seq")
-        if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
-            raise MessageError(f"{kind}: expected a non-negative integer 'seq', got {json.dumps(seq)[:40]}")
-    return raw
 
 
 class ViewSession:
