@@ -10,6 +10,7 @@ import equinox as eqx
 import jax
 import jax.flatten_util
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 import optimistix as optx
 
@@ -92,7 +93,10 @@ def _residuals(y, args):
 
 @eqx.filter_jit
 def _solve(y0, s0, width, w, data, geom, scale, hmap, rtol, max_steps):
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=rtol * 1e-2)
+    # the damped Gauss-Newton step through the 8 x 8 normal equations (Cholesky) rather than a QR
+    # of the (3 M, 8) Jacobian: on the demo card 6.5x faster a step at the same answers
+    # (docs/performance.md, "Light fit")
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=rtol * 1e-2, linear_solver=lx.Normal(lx.Cholesky()))
     args = (s0, width, w, data, geom, scale, hmap)
     sol = optx.least_squares(_residuals, solver, y0, args=args, max_steps=max_steps, throw=False)
     r = _residuals(sol.value, args)
