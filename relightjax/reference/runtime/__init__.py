@@ -34,7 +34,8 @@ Modules: :mod:`.settings`, :mod:`.frames` (lower resolution, soft sun, upsampled
 :mod:`.grid` (the points), :mod:`.report` (fronts, figure, Markdown) and :mod:`.run`.
 """
 
-from .frames import box_down, ratio_upsampled_frame, scaled_scene, soft_frame, time_frames, up_axis, upsample
+from ..common import box_down
+from .frames import ratio_upsampled_frame, scaled_scene, soft_frame, time_frames, up_axis, upsample
 from .grid import errors, evaluate_scene, find_bundle, point_key, point_specs
 from .report import add_fronts, figure, markdown, pareto_front, summary, write_section
 from .run import library_state, run

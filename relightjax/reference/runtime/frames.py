@@ -3,28 +3,26 @@ the frame, a lower-resolution ratio upsampled in the frame, and their timing."""
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 
 import jax
 import numpy as np
 
+from ...scene import resized_scene
 from ...timing import timed_calls
-from ..common import box_down
 
 
 def scaled_scene(scene, k: int):
     """``scene`` at 1/k resolution: K scaled so coarse pixel ``j`` covers fine pixels ``k j ..
-    k j + k - 1`` exactly (``c' = (c - (k - 1)/2) / k``), the photo box-averaged."""
+    k j + k - 1`` exactly (``c' = (c - (k - 1)/2) / k``), the photo box-averaged
+    (:func:`relightjax.scene.resized_scene`: area averaging, at 1/k the :func:`~relightjax.reference.common.box_down` mean)."""
     if k == 1:
         return scene
     cam = scene.camera
     if cam.width % k or cam.height % k:
         raise ValueError(f"resolution scale 1/{k} does not divide {cam.width}x{cam.height}")
-    camera = cam.resized(cam.width // k, cam.height // k)  # c' = (c + 0.5) / k - 0.5 = (c - (k - 1)/2) / k
-    inval = box_down(np.asarray(scene.photo_invalid, np.float32), k) > 0
-    return dataclasses.replace(scene, camera=camera, photo=box_down(scene.photo, k), photo_invalid=inval)
+    return resized_scene(scene, cam.width // k, cam.height // k)  # c' = (c + 0.5) / k - 0.5 = (c - (k - 1)/2) / k
 
 
 def time_frames(fn, n: int, budget_s: float = math.inf):
