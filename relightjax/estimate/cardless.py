@@ -8,7 +8,8 @@ albedo per part ``rho_p`` (a nuisance parameter). Two things in the photo are in
   ``a_p + b_p t`` (closed form, ``b_p >= 0``) and the direction with the smallest summed
   residual wins: ~800 hemisphere directions (about 6 degrees apart) on every 8th pixel, the best
   three refined on three finer grids (radius 5, 1.5 and 0.4 degrees) on every 3rd and then every
-  2nd pixel (:func:`search_sun`);
+  2nd pixel (strides for a 640-pixel-wide photo, scaled with its width), a start dropped once its
+  residual is 2% above the best's (:func:`search_sun`);
 - *how much darker* the shadow is. A pixel pair across a shadow edge on the same plane of the
   same part (the shadowed pixel ``j`` within a few pixels of the lit ``i``, both away from the
   edge's mixed pixels) has the same albedo, so per channel
@@ -65,6 +66,7 @@ class SceneSamples:
     pix: np.ndarray
     num_parts: int
     stride: int = 1
+    _chunks: list | None = dataclasses.field(default=None, repr=False)  # direction_costs' pieces, built once
 
     @property
     def size(self) -> int:
@@ -85,8 +87,14 @@ def usable_pixels(photo, gb: GBuffer, clip_level=None, photo_invalid=None, exclu
     return ok
 
 
+SAMPLE_CHUNK = 8192  # samples per call of the search's cost on small meshes (one compiled shape for every stride)
+
+
 def scene_samples(photo, gb: GBuffer, geom: Geometry, usable: np.ndarray, stride: int) -> SceneSamples:
-    """The usable pixels on every ``stride``-th row and column."""
+    """The usable pixels on every ``stride``-th row and column. On meshes below
+    :data:`~relightjax.accel.MIN_TRIANGLES` (no shadow index) they are padded to a multiple of
+    :data:`SAMPLE_CHUNK`: the search's cost is a sum over chunks of that size, so every stride and
+    every scene of that mesh size runs one compiled program."""
     H, W = gb.shape
     rows, cols = np.meshgrid(np.arange(0, H, stride), np.arange(0, W, stride), indexing="ij")
     ok = usable[rows, cols]
@@ -94,9 +102,9 @@ def scene_samples(photo, gb: GBuffer, geom: Geometry, usable: np.ndarray, stride
     N = np.asarray(gb.normal)[rows, cols]
     T = np.asarray(gb.tri_id)[rows, cols]
     surf = Surface.from_points(P.reshape(-1, 3), N.reshape(-1, 3), T.reshape(-1), ok.reshape(-1))
-    if geom.num_triangles < MIN_TRIANGLES:  # pad to a bucket: the jitted search compiles once per size
+    if geom.num_triangles < MIN_TRIANGLES:
         n = surf.size
-        m = max(4096, 1 << (n - 1).bit_length())
+        m = -(-n // SAMPLE_CHUNK) * SAMPLE_CHUNK
         pad = lambda a, v: jnp.concatenate([a, jnp.full(a.shape[:-1] + (m - n,), v, a.dtype)], -1)  # noqa: E731
         surf = Surface(position=pad(surf.position, 0.0), normal=pad(surf.normal, 0.0), tri=pad(surf.tri, -1),
                        valid=pad(surf.valid, False))
@@ -114,46 +122,82 @@ def scene_samples(photo, gb: GBuffer, geom: Geometry, usable: np.ndarray, stride
                         num_parts=num_parts, stride=stride)
 
 
-def _part_fit_cost(t, yl, seg, num_parts):
-    """Sum over parts of the residual of ``yl ~ a_p + b_p t`` (``b_p >= 0``), and per sample the
-    fitted prediction. ``seg``: part index, ``num_parts`` for invalid samples (dropped)."""
+def _part_sums(t, yl, seg, num_parts):
+    """Per part the sums ``(n, sum t, sum t^2, sum y, sum t y, sum y^2)``, ``(6, num_parts)``, of
+    samples with sun term ``t`` and luminance ``yl``; ``seg``: part index, ``num_parts`` for
+    invalid samples (dropped). Sums of disjoint sample sets add."""
     w = (seg < num_parts).astype(t.dtype)
     S = lambda v: jax.ops.segment_sum(v * w, seg, num_segments=num_parts + 1)[:num_parts]  # noqa: E731
-    n, st, stt, sy, sty, syy = S(jnp.ones_like(t)), S(t), S(t * t), S(yl), S(t * yl), S(yl * yl)
+    return jnp.stack([S(jnp.ones_like(t)), S(t), S(t * t), S(yl), S(t * yl), S(yl * yl)])
+
+
+def part_fit_cost(sums: np.ndarray) -> np.ndarray:
+    """From :func:`_part_sums` ``(..., 6, P)``: the summed residual over parts of ``yl ~ a_p + b_p t``
+    (closed-form least squares, ``b_p >= 0``), ``(...)``, in float64."""
+    n, st, stt, sy, sty, syy = np.moveaxis(np.asarray(sums, np.float64), -2, 0)
     det = n * stt - st * st
-    ok = det > 1e-9 * jnp.maximum(n * stt, 1e-30)
-    b = jnp.where(ok, (n * sty - st * sy) / jnp.where(ok, det, 1.0), 0.0)
-    b = jnp.maximum(b, 0.0)
-    a = jnp.where(n > 0, (sy - b * st) / jnp.maximum(n, 1.0), 0.0)
+    ok = det > 1e-9 * np.maximum(n * stt, 1e-30)
+    b = np.maximum(np.where(ok, (n * sty - st * sy) / np.where(ok, det, 1.0), 0.0), 0.0)
+    a = np.where(n > 0, (sy - b * st) / np.maximum(n, 1.0), 0.0)
     sse = syy - 2 * a * sy - 2 * b * sty + a * a * n + 2 * a * b * st + b * b * stt
-    return jnp.sum(jnp.maximum(sse, 0.0)), a, b
+    return np.sum(np.maximum(sse, 0.0), -1)
 
 
+PRUNE_REL = 0.02  # search_sun drops a start whose refined residual is this much above the best's
 DIR_CHUNK = 64  # directions per call of the search's cost (the refinement's caps are 63 + padding)
 
 
-def _costs(dirs, surf, geom, yl, seg, num_parts):
-    """The cost of each of ``dirs (K, 3)``, one direction after another (``lax.map``): under
-    ``vmap`` the shadow loop's ``lax.cond`` (short/long triangle loop) becomes a select that runs
-    both branches, and the per-direction intermediates grow K-fold; measured 3.75 s (vmap) against
-    0.21 s (map) for 800 directions on 4096 samples of the 26-triangle test yard."""
-    return jax.lax.map(lambda s: _part_fit_cost(sun_term(surf, s, geom), yl, seg, num_parts)[0], dirs)
+def _sums(dirs, surf, geom, yl, seg, num_parts):
+    """:func:`_part_sums` for each of ``dirs (K, 3)``, ``(K, 6, P)``, one direction after another
+    (``lax.map``): under ``vmap`` the shadow loop's ``lax.cond`` (short/long triangle loop) becomes
+    a select that runs both branches, and the per-direction intermediates grow K-fold; measured
+    3.75 s (vmap) against 0.21 s (map) for 800 directions on 4096 samples of the 26-triangle test
+    yard."""
+    return jax.lax.map(lambda s: _part_sums(sun_term(surf, s, geom), yl, seg, num_parts), dirs)
 
 
-# one compiled cost per sample-set shape and mesh, shared by every fit (``geom`` is an argument, not
-# a constant closed over, so a second fit on the same scene or one of the same sizes does not recompile)
-_costs_jit = jax.jit(_costs, static_argnames=("num_parts",))
+# compiled once per sample-chunk shape and mesh, shared by every fit (``geom`` is an argument, not a
+# constant closed over, so a second fit on the same scene or a mesh of the same size does not recompile)
+_sums_jit = jax.jit(_sums, static_argnames=("num_parts",))
+
+
+def _chunks(samp: SceneSamples):
+    """``[(surf, yl, seg)]``: the samples in :data:`SAMPLE_CHUNK` pieces (one piece with a shadow
+    index), cached on ``samp``."""
+    if samp._chunks is not None:
+        return samp._chunks
+    seg = np.where(samp.part >= 0, samp.part, samp.num_parts).astype(np.int32)
+    # luminance minus its part's mean (float64): the cost does not change (a_p absorbs it), but the
+    # float32 sums no longer carry the mean's square, whose rounding (~1e-3 of the residual on the
+    # demo) is above the cost differences that place the sun to a tenth of a degree (~4e-5)
+    yl = samp.y.astype(np.float64) @ _LUMA.astype(np.float64)
+    cnt = np.bincount(seg, minlength=samp.num_parts + 1)
+    mean = np.bincount(seg, yl, minlength=samp.num_parts + 1) / np.maximum(cnt, 1)
+    yl = np.where(seg < samp.num_parts, yl - mean[seg], 0.0).astype(np.float32)
+    n, srf = samp.size, samp.surf
+    if srf.index is not None or n % SAMPLE_CHUNK:
+        out = [(srf, jnp.asarray(yl), jnp.asarray(seg))]
+    else:
+        out = []
+        for i in range(0, n, SAMPLE_CHUNK):
+            sl = slice(i, i + SAMPLE_CHUNK)
+            part = Surface(position=srf.position[:, sl], normal=srf.normal[:, sl], tri=srf.tri[sl], valid=srf.valid[sl])
+            if bool(np.any(np.asarray(part.valid))):
+                out.append((part, jnp.asarray(yl[sl]), jnp.asarray(seg[sl])))
+    samp._chunks = out
+    return out
 
 
 def direction_costs(dirs: np.ndarray, samp: SceneSamples, geom: Geometry, chunk: int = DIR_CHUNK) -> np.ndarray:
-    """The per-part lit/shadow fit's residual for each of ``dirs (K, 3)``."""
-    yl = jnp.asarray(samp.y @ _LUMA, jnp.float32)
-    seg = jnp.asarray(np.where(samp.part >= 0, samp.part, samp.num_parts), jnp.int32)
+    """The per-part lit/shadow fit's residual (:func:`part_fit_cost`) for each of ``dirs (K, 3)``."""
     pad = (-len(dirs)) % chunk
     D = np.concatenate([dirs, np.repeat(dirs[:1], pad, 0)]).astype(np.float32)
-    out = [np.asarray(_costs_jit(jnp.asarray(D[i:i + chunk]), samp.surf, geom, yl, seg, samp.num_parts))
-           for i in range(0, len(D), chunk)]
-    return np.concatenate(out)[: len(dirs)]
+    out = []
+    for i in range(0, len(D), chunk):
+        d = jnp.asarray(D[i:i + chunk])
+        out.append(sum(np.asarray(_sums_jit(d, srf, geom, yl, seg, samp.num_parts), np.float64)
+                       for srf, yl, seg in _chunks(samp)))
+    return part_fit_cost(np.concatenate(out))[: len(dirs)]
 
 
 def _angle(a, b) -> float:
@@ -175,27 +219,29 @@ def search_sun(coarse: SceneSamples, mid: SceneSamples, fine: SceneSamples, geom
     else:
         dirs = hemisphere_grid(n_grid, up)
 
-    def penal(D, c, n):
-        return c
-
-    c = penal(dirs, direction_costs(dirs, coarse, geom), coarse.size)
+    c = direction_costs(dirs, coarse, geom)
     picked = []
     for i in np.argsort(c):
         if len(picked) >= keep:
             break
         if all(np.dot(dirs[i], dirs[j]) < math.cos(math.radians(10)) for j in picked):
             picked.append(i)
-    best, best_cost = None, np.inf
-    for i in picked:
-        s = dirs[i]
-        for radius, samp in ((5.0, mid), (1.5, mid), (0.4, fine)):
+    starts = [(dirs[i], float(c[i])) for i in picked]
+    levels = []
+    for level, (radius, samp) in enumerate(((5.0, mid), (1.5, mid), (0.4, fine))):
+        nxt = []
+        for s, _ in starts:
             D = spiral_cap(s, radius, 63)
-            cc = penal(D, direction_costs(D, samp, geom), samp.size)
-            s, cs = D[int(np.argmin(cc))], float(np.min(cc))
-        if cs < best_cost:
-            best, best_cost = s, cs
+            cc = direction_costs(D, samp, geom)
+            nxt.append((D[int(np.argmin(cc))], float(np.min(cc))))
+        levels.append([round(cs, 6) for _, cs in nxt])
+        best_cost = min(cs for _, cs in nxt)
+        # a start whose refined fit leaves PRUNE_REL more residual than the best is another scene's
+        # shadows (a wrong minimum), not a rival within the pixel resolution (those differ by ~1e-4)
+        starts = [(s, cs) for s, cs in nxt if cs <= best_cost * (1 + PRUNE_REL)]
+    best, best_cost = min(starts, key=lambda sc: sc[1])
     return np.asarray(best, np.float64), {"coarse_dirs": int(len(dirs)), "starts": len(picked),
-                                          "cost": best_cost}
+                                          "cost": best_cost, "start_costs": levels}
 
 
 def _erode(mask, r):
@@ -401,11 +447,18 @@ class SceneFit:
 def fit_scene_lighting(photo, gb: GBuffer, geom: Geometry, camera=None, up=(0.0, 0.0, 1.0), usable=None,
                        known_albedo: dict | None = None, sun=None, sun_std_deg: float = 0.0,
                        angular_diameter_deg: float = 0.53, assumed_albedo: float = 0.5,
-                       coarse_stride: int = 8, mid_stride: int = 3, fine_stride: int = 2, seed: int = 0) -> SceneFit:
+                       coarse_stride: int | None = None, mid_stride: int | None = None,
+                       fine_stride: int | None = None, seed: int = 0) -> SceneFit:
     """Estimate sun direction, sun/sky ratio and (with a known albedo) the absolute lighting from the
     whole photo (module docstring). ``usable (H, W) bool`` (:func:`usable_pixels`);
     ``known_albedo``: ``{part index: (3,) albedo}``; ``sun``: a known direction (e.g. from time and
-    place), fixed when ``sun_std_deg == 0``, else a prior of that width."""
+    place), fixed when ``sun_std_deg == 0``, else a prior of that width. The search's pixel strides
+    default to 8, 3 and 2 on a 640-pixel-wide photo and scale with its width (4, 2 and 1 at 200
+    pixels: on coarser strides a small photo's shadow edges are a few samples long, and the test
+    yard's sun came out 0.68 degrees off at 3 and 2 against 0.38 at 2 and 1)."""
+    fine_stride = fine_stride or max(1, round(gb.shape[1] / 320))
+    mid_stride = mid_stride or fine_stride + 1
+    coarse_stride = coarse_stride or max(4, 4 * fine_stride)
     usable = np.asarray(gb.valid) if usable is None else np.asarray(usable, bool)
     if usable.sum() < 100:
         raise SceneError(f"only {int(usable.sum())} usable photo pixels see the scene's geometry", key="image")
