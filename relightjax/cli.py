@@ -7,10 +7,8 @@ traceback; outputs are written atomically, so a failed run leaves no half-writte
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib
 import os
-import secrets
 import sys
 
 from .errors import NumericalError, SceneError
@@ -89,31 +87,6 @@ def _check_yaml_input(path: str, folder_holds: str | None = None) -> None:
     load_yaml(path)
 
 
-def _write_images(outputs) -> None:
-    """Write ``[(path, image), ...]`` all or nothing: each image goes to a hidden temporary file
-    beside its target (same extension, so the format is right), and only when every write has
-    succeeded are they renamed onto the targets; a failure removes the temporaries."""
-    from .io import write_image
-
-    done = []
-    try:
-        for path, img in outputs:
-            folder, name = os.path.split(os.path.abspath(path))
-            tmp = os.path.join(folder, f".{name}.{secrets.token_hex(6)}{os.path.splitext(name)[1]}")
-            done.append((tmp, path))
-            try:
-                write_image(tmp, img)
-            except SceneError as e:  # name the file the user asked for, not the temporary
-                raise SceneError(e.detail, path=path) from None
-        for tmp, path in done:
-            os.replace(tmp, path)
-    except BaseException:
-        for tmp, _ in done:
-            with contextlib.suppress(OSError):
-                os.remove(tmp)
-        raise
-
-
 def _check_bake_args(args) -> None:
     for name in ("sun_samples", "sky_samples"):
         v = getattr(args, name)
@@ -159,7 +132,7 @@ def cmd_relight(args) -> int:
     else:
         with progress.step(f"estimating the original lighting ({args.original})"):
             original, _ = _estimate(scene, args.original)
-        print(f"original lighting ({args.original}): {_describe_lighting(original)}")
+        print(f"original lighting ({args.original}): {describe_lighting(original)}")
         if args.save_original:
             from .scene import save_lighting
 
@@ -171,7 +144,10 @@ def cmd_relight(args) -> int:
     with progress.step("preparing the scene (rasterise, bake I_o)"):
         prep = prepare(scene, original=original, options=options, interreflection=args.interreflection)
     relit, aux = prep.relighter(target, return_aux=True)
-    _write_images([(args.output, relit)] + ([(args.ratio, aux["ratio"])] if args.ratio else []))
+    from .io import write_image, write_together
+
+    outputs = [(args.output, relit)] + ([(args.ratio, aux["ratio"])] if args.ratio else [])
+    write_together([(path, lambda tmp, img=img: write_image(tmp, img)) for path, img in outputs])
     ir = prep.interreflection
     if args.interreflection != "off":
         share = ir.get("indirect_share", ir.get("probe", {}).get("indirect_share"))
@@ -222,12 +198,12 @@ def cmd_fit(args) -> int:
                          path=scene.path, key="calibration" if card else "image") from None
     info["wall_s"] = time.perf_counter() - t0
     save_lighting(lighting, args.output)
-    print(f"wrote {args.output}: {_describe_lighting(lighting)}")
+    print(f"wrote {args.output}: {describe_lighting(lighting)}")
     print(json.dumps(info))
     return 0
 
 
-def _describe_lighting(lighting) -> str:
+def describe_lighting(lighting) -> str:
     """One line: the ambient and each light (what `fit` and `relight --original fit` print)."""
     d = lighting.to_dict()
     parts = [f"ambient {[round(x, 4) for x in d['ambient']]}"]
@@ -384,8 +360,16 @@ _FILE_OUTPUTS = ("calibrate", "hdr")  # external commands whose -o is a file
 
 
 def main(argv=None) -> int:
+    """Run one command; ``argv=None`` (a ``relightjax`` process) also turns on the compiled
+    programs' cache across processes (:mod:`relightjax.compile_cache`), which a caller passing
+    its own ``argv`` (the tests) leaves to itself."""
+    from_process = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser(_command_of(argv)).parse_args(argv)
+    if from_process:
+        from .compile_cache import enable
+
+        enable()
     try:
         if args.command in _FOLDER_OUTPUTS + _FILE_OUTPUTS and getattr(args, "output", None):
             check_output_folder(args.output, creates=args.command in _FOLDER_OUTPUTS)

@@ -40,6 +40,7 @@ __all__ = [
     "linear_to_srgb",
     "srgb_to_linear",
     "atomic_path",
+    "write_together",
 ]
 
 # OIIO format names whose pixel values are linear radiometric data.
@@ -260,6 +261,17 @@ def read_mask(path) -> np.ndarray:
     return np.any(np.isfinite(sel) & (sel != 0), axis=-1)
 
 
+def _temporary_beside(path, suffix: str) -> str:
+    """A hidden temporary file name in ``path``'s folder (``os.replace`` is atomic only within
+    one file system), after checking that the folder exists and ``path`` is not a folder."""
+    folder, name = os.path.split(os.path.abspath(os.fspath(path)))
+    if not os.path.isdir(folder):
+        raise SceneError("the output folder does not exist", path=path)
+    if os.path.isdir(path):
+        raise SceneError("the output path is a folder", path=path)
+    return os.path.join(folder, f".{name}.{secrets.token_hex(6)}{suffix}")
+
+
 @contextlib.contextmanager
 def atomic_path(path) -> Iterator[str]:
     """Yield a temporary path next to ``path``; on success it replaces ``path`` atomically.
@@ -269,18 +281,36 @@ def atomic_path(path) -> Iterator[str]:
     within one file system.
     """
     path = os.path.abspath(os.fspath(path))
-    folder, name = os.path.split(path)
-    if not os.path.isdir(folder):
-        raise SceneError("the output folder does not exist", path=path)
-    if os.path.isdir(path):
-        raise SceneError("the output path is a folder", path=path)
-    tmp = os.path.join(folder, f".{name}.{secrets.token_hex(6)}.tmp")
+    tmp = _temporary_beside(path, ".tmp")
     try:
         yield tmp
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.remove(tmp)
+        raise
+
+
+def write_together(jobs) -> None:
+    """Write ``[(path, write), ...]`` all or nothing: ``write(tmp)`` writes each file to a hidden
+    temporary beside its target (same extension, so writers that pick the format from it work),
+    and only when every write has succeeded are they renamed onto the targets; a failure removes
+    the temporaries. A :class:`SceneError` from ``write`` names the target, not the temporary."""
+    done = []
+    try:
+        for path, write in jobs:
+            tmp = _temporary_beside(path, os.path.splitext(os.fspath(path))[1])
+            done.append((tmp, path))
+            try:
+                write(tmp)
+            except SceneError as e:
+                raise SceneError(e.detail, path=path, key=e.key) from None
+        for tmp, path in done:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in done:
+            with contextlib.suppress(OSError):
+                os.remove(tmp)
         raise
 
 

@@ -314,7 +314,7 @@ def test_one_output_folder_rule_and_message(bundle, tmp_path, capfd):
 
 
 def test_relight_original_crude_prints_and_saves_the_estimate(tmp_path, capsys):
-    from relightjax.cli import _describe_lighting
+    from relightjax.cli import describe_lighting
     from relightjax.demo import demo_scene_path
     from relightjax.scene import load_lighting
 
@@ -327,7 +327,7 @@ def test_relight_original_crude_prints_and_saves_the_estimate(tmp_path, capsys):
     lo = load_lighting(str(saved))
     assert lo.num_suns == 1
     # what it printed is what it saved (rounded to 4 digits in both)
-    assert f"original lighting (crude): {_describe_lighting(lo)}" in out, out
+    assert f"original lighting (crude): {describe_lighting(lo)}" in out, out
 
 
 def test_progress_only_on_a_terminal(capsys, monkeypatch):

@@ -9,11 +9,9 @@ overlay PNG (:mod:`relightjax.capture.report`). All three are written all or not
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
-import secrets
 import time
 
 import numpy as np
@@ -179,7 +177,7 @@ def calibrate_photo(photo, mesh, scene_path, *, markers=None, points=None, intri
     t0 = time.perf_counter()
     # one depth buffer, from the points' pose: the edges' visibility for the refinement and the overlay
     cam0 = Camera(K=pose.K, R=pose.R, t=pose.t, width=W, height=H, dist=pose.dist)
-    depth = _edges._depth_buffer(m, cam0, _edges.RASTER_PIXELS)[0]
+    depth = _edges.depth_buffer(m, cam0, _edges.RASTER_PIXELS)[0]
     timing["visibility"] = time.perf_counter() - t0
     if refine == "edges":
         t0 = time.perf_counter()
@@ -222,6 +220,7 @@ def write_outputs(result: CalibrationResult, scene_path, report_path=None, overl
     each target, renamed only when every one has been written; a failure removes them)."""
     import cv2
 
+    from ..io import write_together
     from ..scene import parse_camera
 
     parse_camera(result.scene["camera"], scene_path)  # never write what load_scene rejects
@@ -234,24 +233,7 @@ def write_outputs(result: CalibrationResult, scene_path, report_path=None, overl
             if not cv2.imwrite(p, result.overlay):
                 raise SceneError("cannot write the overlay image", path=overlay_path)
         jobs.append((overlay_path, png))
-    done = []
-    try:
-        for path, write in jobs:
-            folder, name = os.path.split(os.path.abspath(path))
-            if not os.path.isdir(folder):
-                raise SceneError("the output folder does not exist", path=path)
-            if os.path.isdir(path):
-                raise SceneError("the output path is a folder", path=path)
-            tmp = os.path.join(folder, f".{name}.{secrets.token_hex(6)}{os.path.splitext(name)[1]}")
-            done.append((tmp, path))
-            write(tmp)
-        for tmp, path in done:
-            os.replace(tmp, path)
-    except BaseException:
-        for tmp, _ in done:
-            with contextlib.suppress(OSError):
-                os.remove(tmp)
-        raise
+    write_together(jobs)
 
 
 def _write_text(path, text) -> None:
