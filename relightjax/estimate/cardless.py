@@ -22,7 +22,7 @@ of the visible scene is assumed grey 0.5, and the result says ``scale_known: Fal
 Relighting is a ratio ``I_r / I_o``, so with the fitted original and a target given relative to
 it (the same scale) the unknown scale cancels (docs/calibration.md).
 
-Size (~460 lines, over the ~400 guide): the sun search and the sun/sky ratio are one pipeline
+Size (~520 lines, over the ~400 guide): the sun search and the sun/sky ratio are one pipeline
 over the same SceneSamples and usable-pixel masks; a split (search | ratio and fit) is due
 once the light-estimation work on this file has landed.
 """
