@@ -159,11 +159,11 @@ def _subset(data: CardData, geom: Geometry, idx):
     with degenerate triangles (zero area, normal and plane: :func:`soft_occlusion` skips them),
     and the pixels' own-triangle indices remapped (-1 where their triangle is dropped)."""
     pad = _bucket(len(idx)) - len(idx)
-    sel = jnp.asarray(idx, jnp.int32)
+    sel = np.asarray(idx, np.int64)
 
-    def take(a, fill=0):
-        a = jnp.asarray(a)[sel]
-        return jnp.concatenate([a, jnp.full((pad,) + a.shape[1:], fill, a.dtype)])
+    def take(a, fill=0):  # on the host: eager jnp ops here compiled once per set size
+        a = np.asarray(a)[sel]
+        return jnp.asarray(np.concatenate([a, np.full((pad,) + a.shape[1:], fill, a.dtype)]))
 
     sub = dataclasses.replace(geom, v0=take(geom.v0), v1=take(geom.v1), v2=take(geom.v2), normal=take(geom.normal),
                               plane=take(geom.plane), part=take(geom.part, -1), orient=take(geom.orient))
