@@ -49,7 +49,6 @@ from . import diagnostics
 __all__ = ["SceneSamples", "scene_samples", "search_sun", "sun_sky_ratio", "fit_scene_lighting", "SceneFit"]
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
-sun_term_jit = jax.jit(sun_term, static_argnames=("shadows",))
 # the bounce light sets the absolute scale only where a scale 2x off is this much less likely
 # (-log likelihood units; a factor ~10 above "significant" for the pairs' spatial correlation)
 BOUNCE_SCALE_MIN = 20.0
@@ -388,7 +387,7 @@ def sun_sky_ratio(photo, gb: GBuffer, geom: Geometry, s, usable, camera=None, ra
         geom, gb.shape)
     H, W = gb.shape
     s32 = jnp.asarray(s, jnp.float32)
-    t_img = np.asarray(sun_term_jit(surf, s32, geom)).reshape(H, W)
+    t_img = np.asarray(diagnostics.sun_term_jit(surf, s32, geom)).reshape(H, W)  # the jit edge_resolution reuses
     cos_img = np.asarray(gb.normal) @ np.asarray(s, np.float32)
     Li, Si = shadow_pairs(t_img, cos_img, np.asarray(gb.part), np.asarray(gb.normal), usable, seed=seed,
                           max_pairs=6000)
