@@ -10,7 +10,8 @@ the same run measures
 
 - ``cli_s``: the wall time of a fresh ``python -m relightjax.cli fit SCENE -o L.yaml`` process
   (imports, rasterisation, the card gather, the crude estimate, compile and the fit: what a user
-  waits for);
+  waits for) with an empty compilation cache (:mod:`relightjax.compile_cache`, a temporary
+  folder), ``cli_cached_s`` a second such process that finds the first one's programs there;
 - ``first_s`` / ``second_s``: ``estimate_lighting`` called twice in one process (the second finds
   the jit caches warm), ``compile_s`` their difference (compilation and other one-off costs);
 - the answers (sun direction, ambient, sun RGB) and, against the baseline, the angle between the
@@ -63,19 +64,25 @@ def _env(code: str) -> dict:
 def measure(scene_path: str, code: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "L.yaml")
-        load = os.getloadavg()[0]
-        t0 = time.perf_counter()
-        p = subprocess.run([sys.executable, "-m", "relightjax.cli", "fit", scene_path, "-o", out],
-                           env=_env(code), capture_output=True, text=True, cwd=tmp)
-        cli_s = time.perf_counter() - t0
-        if p.returncode != 0:
-            raise RuntimeError(f"relightjax fit failed ({code}): {p.stderr[-2000:]}")
+        env = _env(code)
+        # a compilation cache of its own, empty for the first process (code bases without
+        # relightjax.compile_cache ignore it)
+        env["RELIGHTJAX_COMPILE_CACHE"] = os.path.join(tmp, "jax-cache")
+        times = {}
+        for key, load_key in (("cli_s", "cli_load_average_1min"), ("cli_cached_s", "cli_cached_load_average_1min")):
+            times[load_key] = os.getloadavg()[0]
+            t0 = time.perf_counter()
+            p = subprocess.run([sys.executable, "-m", "relightjax.cli", "fit", scene_path, "-o", out],
+                               env=env, capture_output=True, text=True, cwd=tmp)
+            times[key] = time.perf_counter() - t0
+            if p.returncode != 0:
+                raise RuntimeError(f"relightjax fit failed ({code}): {p.stderr[-2000:]}")
     p = subprocess.run([sys.executable, __file__, "--child", scene_path], env=_env(code), capture_output=True,
                        text=True)
     if p.returncode != 0:
         raise RuntimeError(f"child failed ({code}): {p.stderr[-2000:]}")
     res = json.loads(p.stdout.strip().splitlines()[-1])
-    res.update(cli_s=cli_s, cli_load_average_1min=load)
+    res.update(times)
     return res
 
 
