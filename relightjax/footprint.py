@@ -9,9 +9,11 @@ centre term by the mean of ``k`` sub-samples:
   from a 4-neighbour's that also faces it; for a soft light (sun with ``angular_diameter_deg >
   0``) the mask is widened by :attr:`FrameFootprint.penumbra_px` pixels (the penumbra around
   the hard edge of the centre direction);
-- *static budget*: at most ``Np // budget`` pixels per light, picked with a fixed-size
-  compaction (``jnp.nonzero(size=K)``, raster order); pixels beyond it keep their centre sample
-  and are counted (``overflow``);
+- *static budget*: at most ``1 / budget`` of the image's 4x4 tiles per light, those holding
+  edge pixels, picked with a fixed-size compaction (``jnp.nonzero(size=K)`` over the tiles,
+  raster order; over the pixels it cost half a demo frame) and processed in chunks while any
+  are left (the work follows the edges found); edge pixels in tiles beyond the budget keep
+  their centre sample and are counted (``overflow``);
 - *sub-samples*: ``k = m x m`` sub-pixel rays (the pinhole's ray through the sub-pixel; lens
   distortion is taken as locally constant over a pixel) intersected with the plane of the
   centre sample's own triangle, so they keep its normal and own triangle; for a soft sun
@@ -41,11 +43,14 @@ from .geometry import Geometry
 from .irradiance import Surface, point_term, sun_term
 from .shadow import orthonormal_basis
 
+CHUNK = 1024  # pixels per pass of the sub-sample loop (rounded to the index's packets)
+TILE = 4  # the compaction's tiles: TILE x TILE pixels
+
 
 @dataclasses.dataclass(frozen=True)
 class FrameFootprint:
     """The frame's footprint mode. ``samples``: sub-samples per refined pixel, a square
-    (4 = 2x2); ``budget``: at most ``Np // budget`` pixels refined per new light;
+    (4 = 2x2); ``budget``: at most ``1 / budget`` of the 4x4 tiles refined per new light;
     ``penumbra_px``: a soft light's edge mask widened by this many pixels; ``seed``: the
     sub-pixel/disc pairing."""
 
@@ -152,8 +157,10 @@ def edge_mask(term: Float[Array, " Np"], facing: Bool[Array, " Np"], shape: tupl
         edge = edge | (fn & (ln != lit))
     edge = edge & f
 
-    def grow(_, m):
-        return jax.lax.reduce_window(m, False, jax.lax.bitwise_or, (3, 3), (1, 1), "SAME")
+    def grow(_, m):  # a 3x3 dilation as shifted ORs (reduce_window ran ~10x slower on the CPU)
+        p = jnp.pad(m, 1)
+        rows = p[:-2] | p[1:-1] | p[2:]
+        return rows[:, :-2] | rows[:, 1:-1] | rows[:, 2:]
 
     edge = jax.lax.fori_loop(0, widen, grow, edge) & f
     return jnp.pad(edge.reshape(-1), (0, term.shape[0] - N))
@@ -187,52 +194,85 @@ def subsample_index(index, pos: Float[Array, "3 K"], nrm, own: Int[Array, " K"],
                        (ppos, pk(nrm), pk(own), pvalid, jnp.arange(K, dtype=jnp.int32), _spheres(ppos, pvalid)))
 
 
+def tile_table(shape: tuple[int, int], Np: int) -> np.ndarray:
+    """Pixel ids ``(Nt, TILE * TILE)`` of the image's ``TILE x TILE`` tiles (row-major tiles,
+    row-major inside; ``Np`` where a tile overhangs the image)."""
+    H, W = shape
+    Hp, Wp = -(-H // TILE) * TILE, -(-W // TILE) * TILE
+    grid = np.full((Hp, Wp), Np, np.int32)
+    grid[:H, :W] = np.arange(H * W, dtype=np.int32).reshape(H, W)
+    return grid.reshape(Hp // TILE, TILE, Wp // TILE, TILE).transpose(0, 2, 1, 3).reshape(-1, TILE * TILE)
+
+
 def refine(term: Float[Array, " Np"], facing: Bool[Array, " Np"], samples: Surface, shape, rays: PixelRays,
            opts: FrameFootprint, soft, sub_term):
     """``term`` with its shadow-edge pixels replaced by the mean of ``opts.samples`` sub-samples.
 
-    ``sub_term(surface, j)``: the light's unit term at the ``K`` sub-samples ``j`` (its
-    direction/position sample ``j``); ``soft`` (traced bool): widen the mask by the penumbra.
+    ``sub_term(surface, j)``: the light's unit term at sub-samples ``j`` (its direction/position
+    sample ``j``); ``soft`` (traced bool): widen the mask by the penumbra. The compaction is
+    over ``TILE x TILE`` tiles (a full-image ``nonzero`` cost half a demo frame): at most
+    ``Nt // budget`` tiles holding edge pixels, processed in chunks while there are any.
     Returns ``(term, refined, overflow)``: the counts of refined pixels and of edge pixels left
-    at their centre sample (beyond the static budget)."""
+    at their centre sample (in tiles beyond the static budget)."""
     Np = term.shape[0]
     index = samples.index
-    K = max(1, Np // opts.budget)
-    if index is not None:
-        P = index.ppos.shape[2]
-        K = -(-K // P) * P
+    tiles = jnp.asarray(tile_table(shape, Np))
+    Nt, B = tiles.shape
     mask = edge_mask(term, facing, shape, jnp.where(soft, opts.penumbra_px, 0))
-    idx = jnp.nonzero(mask, size=K, fill_value=Np)[0]
-    count = jnp.sum(mask.astype(jnp.int32))
+    mask_x = jnp.concatenate([mask, jnp.zeros((1,), bool)])  # slot Np: outside the image
+    per_tile = jnp.sum(mask_x[tiles].astype(jnp.int32), 1)
+    # a chunk of tiles is a whole number of the index's packets
+    per = max(1, CHUNK // B) if index is None else max(1, -(-CHUNK // index.ppos.shape[2]) * index.ppos.shape[2] // B)
+    Kt = -(-max(1, Nt // opts.budget) // per) * per
+    tsel = jnp.nonzero(per_tile > 0, size=Kt, fill_value=Nt)[0]
+    count = jnp.sum(per_tile)
     if index is not None:
-        # packets of the selected pixels in screen-tile order (the index's own packet of each)
-        tile = jnp.where(idx < Np, index.inv[jnp.minimum(idx, Np - 1)] // index.ppos.shape[2], jnp.iinfo(jnp.int32).max)
-        idx = idx[jnp.argsort(tile, stable=True)]
-    ok = idx < Np
-    safe = jnp.minimum(idx, Np - 1)
-    p, n = samples.position[:, safe], samples.normal[:, safe]
-    own, valid = samples.tri[safe], ok & samples.valid[safe]
+        # packets of the selected tiles in the order of the index's own packet of each
+        first = tiles[jnp.minimum(tsel, Nt - 1), 0]
+        key = jnp.where(tsel < Nt, index.inv[jnp.minimum(first, Np - 1)] // index.ppos.shape[2], jnp.iinfo(jnp.int32).max)
+        tsel = tsel[jnp.argsort(key, stable=True)]
+    tiles_x = jnp.concatenate([tiles, jnp.full((1, B), Np, tiles.dtype)])
+    per_x = jnp.concatenate([per_tile, jnp.zeros((1,), per_tile.dtype)])
+    refined = jnp.sum(per_x[tsel])
+    ntiles = jnp.sum((tsel < Nt).astype(jnp.int32))
     offsets, _ = opts.strata()
-    Q = subpixel_positions(p, n, rays, offsets)
 
-    def body(acc, j):
-        q = Q[j]
-        sub = Surface(position=q, normal=n, tri=own, valid=valid,
-                      index=None if index is None else subsample_index(index, q, n, own, valid))
-        return acc + sub_term(sub, j), None
+    def chunk(c, out):
+        # the selected tiles (first in tsel) ``per`` at a time: the work follows the edges found,
+        # not the budget; each pixel of a tile is computed, only its edge pixels are written
+        ci = tiles_x[jax.lax.dynamic_slice(tsel, (c * per,), (per,))].reshape(-1)
+        ok = mask_x[ci]
+        safe = jnp.minimum(ci, Np - 1)
+        p, n = samples.position[:, safe], samples.normal[:, safe]
+        own, valid = samples.tri[safe], ok & samples.valid[safe]
+        Q = subpixel_positions(p, n, rays, offsets)
 
-    acc, _ = jax.lax.scan(body, jnp.zeros((K,), term.dtype), jnp.arange(opts.samples))
-    mean = acc / opts.samples
-    out = term.at[idx].set(mean, mode="drop")
-    refined = jnp.sum(ok.astype(jnp.int32))
+        def body(acc, j):
+            q = Q[j]
+            sub = Surface(position=q, normal=n, tri=own, valid=valid,
+                          index=None if index is None else subsample_index(index, q, n, own, valid))
+            return acc + sub_term(sub, j), None
+
+        acc, _ = jax.lax.scan(body, jnp.zeros(ci.shape, term.dtype), jnp.arange(opts.samples))
+        return out.at[jnp.where(ok, ci, Np)].set(acc / opts.samples, mode="drop")
+
+    out = jax.lax.fori_loop(0, (ntiles + per - 1) // per, chunk, term)
     return out, refined, count - refined
+
+
+def _materialised(ok, fn, n: int):
+    """``fn()`` out of a ``lax.cond`` on ``ok`` (zeros otherwise; ``ok`` is true for any finite
+    light): XLA:CPU never fuses a cond's result into its consumers, while the centre term was
+    fused into the mask's five shifted reads and its shadow loop recomputed for each (the same
+    trick as :mod:`relightjax.relight`'s per-light conds)."""
+    return jax.lax.cond(ok, fn, lambda: jnp.zeros((n,), jnp.float32))
 
 
 def sun_term_footprint(samples: Surface, direction, diameter_deg, geom: Geometry, shape, rays: PixelRays,
                        opts: FrameFootprint):
     """A new sun's unit term with the footprint of its shadow-edge pixels (and, for
     ``diameter_deg > 0``, its penumbra): ``(term (Np,), refined, overflow)``."""
-    term = sun_term(samples, direction, geom)
+    term = _materialised(jnp.all(jnp.isfinite(direction)), lambda: sun_term(samples, direction, geom), samples.size)
     facing = samples.valid & (_dot(samples.normal, direction) > 0)
     _, uv = opts.strata()
     dirs = disc_directions(direction, diameter_deg, uv)
@@ -244,7 +284,7 @@ def sun_term_footprint(samples: Surface, direction, diameter_deg, geom: Geometry
 def point_term_footprint(samples: Surface, position, geom: Geometry, shape, rays: PixelRays, opts: FrameFootprint):
     """A new point light's unit term (internal-frame ``position``) with the footprint of its
     shadow-edge pixels: ``(term (Np,), refined, overflow)``."""
-    term = point_term(samples, position, geom)
+    term = _materialised(jnp.all(jnp.isfinite(position)), lambda: point_term(samples, position, geom), samples.size)
     facing = samples.valid & (_dot(samples.normal, position[:, None] - samples.position) > 0)
     return refine(term, facing, samples, shape, rays, opts, jnp.zeros((), bool),
                   lambda sub, j: point_term(sub, position, geom))

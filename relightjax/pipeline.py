@@ -16,6 +16,7 @@ import numpy as np
 from . import transport
 from .bake import Bake, BakeOptions, bake, surface_from_gbuffer, with_indirect, with_sky
 from .errors import NumericalError, SceneError
+from .footprint import FrameFootprint
 from .geometry import Geometry, prepare_geometry
 from .lights import Lighting
 from .raster import GBuffer, rasterize
@@ -142,7 +143,8 @@ def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = No
 
 
 def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions = BakeOptions(),
-            interreflection: str = "off", transport_options: TransportOptions | None = None) -> Prepared:
+            interreflection: str = "off", transport_options: TransportOptions | None = None,
+            frame_footprint: FrameFootprint | None = None) -> Prepared:
     """Rasterise the scene's camera, bake ``I_o`` under ``original`` (default: the scene's own
     ``lighting``) and build the :class:`Relighter`.
 
@@ -153,6 +155,8 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
     CLI's ``relight``, ``demo``, ``view`` and of configs). ``transport_options``: its
     settings (default: :class:`~relightjax.transport.TransportOptions` with the scene's
     ``reflectance`` values). What was decided and measured is in ``Prepared.interreflection``.
+    ``frame_footprint``: the frames' footprint mode at a new light's shadow edges
+    (:class:`~relightjax.footprint.FrameFootprint`; None, the default: centre samples).
     """
     lo = original if original is not None else scene.lighting
     if lo is None:
@@ -191,7 +195,8 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
         info["on"] = bool(on)
         info["prepare_indirect_s"] = time.perf_counter() - t0
     r = Relighter.build(scene.photo, gb, geom, baked, clip_level=clip_level_of(scene),
-                        photo_invalid=scene.photo_invalid, surf=surf)
+                        photo_invalid=scene.photo_invalid, surf=surf, camera=scene.camera,
+                        footprint=frame_footprint)
     return Prepared(scene=scene, geometry=geom, gbuffer=gb, bake=baked, relighter=r, interreflection=info)
 
 

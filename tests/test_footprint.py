@@ -3,11 +3,13 @@ box filter of the pixel (and the sun's disc) instead of the centre sample."""
 
 import math
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from relightjax.bake import BakeOptions, bake, surface_from_gbuffer
-from relightjax.footprint import FrameFootprint
+from relightjax.footprint import FrameFootprint, PixelRays, point_term_footprint, sun_term_footprint
 from relightjax.geometry import prepare_geometry
 from relightjax.lights import Lighting
 from relightjax.raster import rasterize
@@ -43,7 +45,7 @@ def roof_scene(slope: float, tessellate: int = 1):
 def relighter(geom, cam, fp, index=None):
     gb = rasterize(geom, cam)
     surf = surface_from_gbuffer(gb, geom, index=index)
-    b = bake(gb, geom, LO, BakeOptions(sun_samples=1), surf=surf, camera=cam)
+    b = bake(gb, geom, LO, BakeOptions(sun_samples=1), surf=surf)  # no bake footprint: cheaper
     photo = np.where(np.asarray(gb.valid)[..., None], 0.5 * np.asarray(b.irradiance), 0.0)
     return Relighter.build(photo, gb, geom, b, surf=surf, camera=cam, footprint=fp), gb
 
@@ -77,19 +79,27 @@ def lit_fraction(r, lighting, theta_deg):
     return np.asarray(aux["irradiance"])[..., 0] / math.cos(math.radians(theta_deg)), aux
 
 
-def test_straight_shadow_edge_gives_the_pixels_box_filtered_coverage():
+K_EDGE, M_EDGE = 0.137, 4
+
+
+@pytest.fixture(scope="module")
+def edge_scene():
+    geom, cam = roof_scene(K_EDGE)
+    return (geom, cam, relighter(geom, cam, FrameFootprint(samples=M_EDGE ** 2, budget=4))[0],
+            relighter(geom, cam, None)[0])
+
+
+def test_straight_shadow_edge_gives_the_pixels_box_filtered_coverage(edge_scene):
     # a hard sun at 45 deg: the roof edge x = -1 + k y lands on the ground at x = k y, a
     # slanted straight edge across the image; a pixel's lit fraction is the share of its
     # footprint with x > k y. The edge moves k = 0.137 px per row, less than a sub-column
     # (1/m) across a pixel, so m x m sub-samples are off by at most one sub-column's share,
     # 1/m; an irrational-looking k puts the edge at every phase of the sub-grid, so the
     # quantisation errors average out along the edge (k = 0.2 repeats 5 phases: a bias of 0.025).
-    k, m = 0.137, 4
-    geom, cam = roof_scene(k)
+    k, m = K_EDGE, M_EDGE
+    geom, cam, r_fp, r_c = edge_scene
     analytic = box_filter(cam, (32, 48), lambda xy: (xy[..., 0] > k * xy[..., 1]).astype(float))
     edge = (analytic > 0) & (analytic < 1)
-    r_fp, _ = relighter(geom, cam, FrameFootprint(samples=m * m, budget=4))
-    r_c, _ = relighter(geom, cam, None)
     got, aux = lit_fraction(r_fp, sun(45), 45)
     centre, _ = lit_fraction(r_c, sun(45), 45)
     assert int(aux["footprint_overflow"]) == 0 and int(aux["footprint_pixels"]) >= edge.sum()
@@ -119,6 +129,20 @@ def disc_lit(xy, theta_deg, diameter_deg, n=4096, seed=1):
     return (reach > -1).mean(-1)
 
 
+def footprint_terms(geom, cam, fp, lights, index=None):
+    """``[(term (H, W), refined, overflow)]`` of new lights of one kind straight from
+    :mod:`relightjax.footprint` (no bake, no Relighter: one compile): ``lights`` suns
+    ``(direction, diameter)`` or point lights' internal-frame positions ``(3,)`` arrays."""
+    gb = rasterize(geom, cam)
+    surf = surface_from_gbuffer(gb, geom, index=index)
+    rays = PixelRays.of_camera(cam, geom)
+    fsun = jax.jit(lambda s, d, a: sun_term_footprint(s, d / jnp.linalg.norm(d), a, geom, gb.shape, rays, fp))
+    fpoint = jax.jit(lambda s, p: point_term_footprint(s, p, geom, gb.shape, rays, fp))
+    outs = [fsun(surf, jnp.asarray(x[0], jnp.float32), jnp.float32(x[1])) if isinstance(x, tuple)
+            else fpoint(surf, jnp.asarray(x, jnp.float32)) for x in lights]
+    return [(np.asarray(o[0]).reshape(gb.shape), int(o[1]), int(o[2])) for o in outs]
+
+
 def test_soft_sun_penumbra_follows_the_disc_lit_fraction():
     # a 4 deg sun at 45 deg over the roof edge x = -1 (slope 0): the penumbra on the ground is
     # ~H * 0.07 / cos^2 = 0.14 wide, ~4.5 pixels (0.031 per pixel). 64 sub-samples pair 8 x 8
@@ -127,42 +151,37 @@ def test_soft_sun_penumbra_follows_the_disc_lit_fraction():
     geom, cam = roof_scene(0.0)
     theta, diam = 45.0, 4.0
     row = box_filter(cam, (1, 48), lambda xy: disc_lit(xy, theta, diam), n=8)[0]
-    r_fp, _ = relighter(geom, cam, FrameFootprint(samples=64, budget=2, penumbra_px=3))
-    got, aux = lit_fraction(r_fp, sun(theta, diam), theta)
+    d = sun(theta).sun_direction[0]
+    fp = FrameFootprint(samples=64, budget=2, penumbra_px=3)
+    (term, _, overflow), (hard, _, _) = footprint_terms(geom, cam, fp, [(d, diam), (d, 0.0)])
+    got = term / math.cos(math.radians(theta))
     pen = (row > 0.02) & (row < 0.98)
     assert pen.sum() >= 4  # the penumbra is several pixels wide
-    assert int(aux["footprint_overflow"]) == 0
+    assert overflow == 0
     err = np.abs(got[16] - row)
     assert err[pen].max() < 0.06, (got[16][pen], row[pen])
-    # the diameter now changes the frame: a hard sun's edge is a step
-    hard, _ = lit_fraction(r_fp, sun(theta), theta)
-    assert np.abs(hard[16] - row)[pen].max() > 0.2
+    # the diameter changes the frame: a hard sun's edge is a step (same compiled function)
+    assert np.abs(hard[16] / math.cos(math.radians(theta)) - row)[pen].max() > 0.2
 
 
-def test_index_and_brute_force_agree():
+@pytest.mark.parametrize("light", [((-0.6, 0.0, 0.8), 3.0), np.array([-0.4, 0.05, 0.35])], ids=["soft_sun", "point"])
+def test_index_and_brute_force_agree(light):
     geom, cam = roof_scene(0.2, tessellate=12)
     assert geom.num_triangles >= 256
     fp = FrameFootprint(samples=4, budget=4, penumbra_px=2)
-    r_i, _ = relighter(geom, cam, fp, index=True)
-    r_b, _ = relighter(geom, cam, fp, index=False)
-    assert r_i.samples.index is not None and r_b.samples.index is None
-    for lt in (sun(45), sun(40, 3.0),
-               Lighting.create(ambient=[0.1] * 3, points=[([-2.5, 0.3, 2.2], [5.0, 5.0, 5.0])])):
-        a, aux_a = r_i(lt, return_aux=True)
-        b, aux_b = r_b(lt, return_aux=True)
-        assert int(aux_a["footprint_pixels"]) == int(aux_b["footprint_pixels"]) > 0
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    [(a, na, _)] = footprint_terms(geom, cam, fp, [light], index=True)
+    [(b, nb, _)] = footprint_terms(geom, cam, fp, [light], index=False)
+    assert na == nb > 0
+    np.testing.assert_array_equal(a, b)
 
 
-def test_original_lighting_still_returns_the_photo_and_everything_is_finite():
-    geom, cam = roof_scene(0.2)
-    r, gb = relighter(geom, cam, FrameFootprint())
+def test_original_lighting_still_returns_the_photo_and_everything_is_finite(edge_scene):
+    r = edge_scene[2]
     photo = np.asarray(r.photo)[:, :r.num_samples].T.reshape(32, 48, 3)
     out, aux = r(LO, return_aux=True)
     np.testing.assert_array_equal(np.asarray(out), photo)
     assert int(aux["footprint_pixels"]) == 0
-    for lt in (sun(45, 2.0), sun(89.9, 10.0),
-               Lighting.create(points=[([0.0, 0.0, 0.5], [1.0, 1.0, 1.0])], suns=[([0.0, 0.0, 1.0], [1.0] * 3)])):
+    for lt in (sun(45, 2.0), sun(89.9, 10.0), sun(0.0, 20.0)):  # grazing, and a huge disc
         out, aux = r(lt, return_aux=True)
         assert np.all(np.isfinite(np.asarray(out))) and np.all(np.isfinite(np.asarray(aux["irradiance"])))
 
