@@ -7,7 +7,7 @@ light. Reports the median frame times, their ratio (target <= 1.3; also the rati
 frames, steadier on a loaded machine) and the share of pixels
 refined (pixel x light refinements over the valid pixels) and left at the budget.
 
-    python benchmarks/footprint.py [--mp 0.3] [--big] [--frames 5] [--json out.json]
+    python benchmarks/footprint.py [--mp 0.3] [--big [5x5@1.0]] [--frames 5] [--json out.json]
 """
 
 from __future__ import annotations
@@ -67,7 +67,8 @@ def measure(scene, label, frames, fp: FrameFootprint) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mp", type=float, default=0.3, help="demo scene rescaled to this many megapixels (0: as is)")
-    ap.add_argument("--big", action="store_true", help="also ground + icospheres of ~100k triangles at 1 MP")
+    ap.add_argument("--big", nargs="?", const="5x5@1.0", default=None,
+                    help="also ground + icospheres SPHERESxSUBDIV@MP (default 5x5@1.0: 102k triangles at 1 MP)")
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--samples", type=int, default=4)
     ap.add_argument("--budget", type=int, default=16)
@@ -77,8 +78,10 @@ def main(argv=None) -> int:
     demo = load_scene(demo_scene_path())
     rows = [measure(scaled_scene(demo, a.mp) if a.mp > 0 else demo, f"demo@{a.mp}MP", a.frames, fp)]
     if a.big:
-        big = scaled_scene(synthetic_scene(5, 5), 1.0)  # ground + 5 icospheres: 102k triangles (peers.py 5x5)
-        rows.append(measure(big, "synthetic@1MP", a.frames, fp))
+        cfg, mp = a.big.split("@")
+        n, sub = (int(x) for x in cfg.split("x"))
+        big = scaled_scene(synthetic_scene(n, sub), float(mp))  # 5x5: 102k triangles, as peers.py --synthetic 5x5
+        rows.append(measure(big, f"synthetic {cfg}@{mp}MP", a.frames, fp))
     out = {**machine_info(), "rows": rows}
     if a.json:
         write_json(a.json, out)
