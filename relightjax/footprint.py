@@ -14,8 +14,9 @@ centre term by the mean of ``k`` sub-samples:
   raster order; over the pixels it cost half a demo frame) and processed in chunks while any
   are left (the work follows the edges found); edge pixels in tiles beyond the budget keep
   their centre sample and are counted (``overflow``);
-- *sub-samples*: ``k = m x m`` sub-pixel rays (the pinhole's ray through the sub-pixel; lens
-  distortion is taken as locally constant over a pixel) intersected with the plane of the
+- *sub-samples*: ``k = m x m`` sub-pixel rays (offset from the centre ray by the pinhole's
+  derivative: with lens distortion the sub-pixel spacing is off by the distortion's local
+  Jacobian, a few percent for usual lenses) intersected with the plane of the
   centre sample's own triangle, so they keep its normal and own triangle; for a soft sun
   sub-sample ``j`` also takes its own direction on the disc (stratified, uniform in solid
   angle), so the mean integrates the pixel's box filter and the sun's disc together;
