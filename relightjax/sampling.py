@@ -1,5 +1,5 @@
 """Sample patterns, in one place: the host-side (numpy) direction sets that the card fit
-(:mod:`relightjax.calibrate`), the cardless search (:mod:`relightjax.estimate.cardless`), the
+(:mod:`relightjax.calibrate`), the cardless search (:mod:`relightjax.estimate.sun_search`), the
 bake's sky and sun-disc samples (:mod:`relightjax.irradiance`) and indirect light
 (:mod:`relightjax.transport`) share.
 

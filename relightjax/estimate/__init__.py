@@ -2,8 +2,8 @@
 
 - the card fit (:mod:`relightjax.calibrate`: card data, crude, optimistix fit) and its robust
   wrapper :func:`fit_card` (faces no lighting explains excluded, honest uncertainty);
-- :mod:`.cardless`: the sun from the scene's own cast shadows, the sun/sky ratio from pixel pairs
-  across shadow edges (Madsen & Nielsen 2008);
+- :mod:`.cardless`: the sun/sky ratio from pixel pairs across shadow edges and the whole cardless
+  fit, with :mod:`.sun_search`: the sun from the scene's own cast shadows (Madsen & Nielsen 2008);
 - :mod:`.sunpos`: the sun from time and place (pvlib's NREL SPA) and EXIF;
 - :mod:`.diagnostics`: uncertainty, identifiability, outlier faces.
 """
