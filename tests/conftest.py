@@ -1,11 +1,26 @@
 import os
+import shutil
 import sys
+import tempfile
 
 # the tests import shared analytic scenes from tests/scenes.py
 sys.path.insert(0, os.path.dirname(__file__))
 
-import jax
-import pytest
+# One persistent compilation cache for the whole run (set before JAX is imported): the two
+# pytest-xdist workers and every subprocess (the CLI, the notebooks' kernels, the stress scripts)
+# read back a program another already compiled. Compiling is most of this suite's time: the tiny
+# accuracy run compiled 449 programs for 220 s of its 346 s (load 9). The folder is new for each
+# run, so nothing is carried over from an earlier run or from the user's own cache.
+# (the controller names the folder; pytest-xdist's workers inherit its environment)
+if "PYTEST_XDIST_WORKER" not in os.environ:
+    os.environ["RELIGHTJAX_TESTS_JAX_CACHE"] = os.path.join(tempfile.gettempdir(), f"relightjax-tests-jax-cache-{os.getpid()}")
+_CACHE = os.environ["RELIGHTJAX_TESTS_JAX_CACHE"]
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _CACHE)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.05")
+os.environ.setdefault("RELIGHTJAX_COMPILE_CACHE", os.environ["JAX_COMPILATION_CACHE_DIR"])
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 from ci_reference import pytest_make_collect_report, pytest_runtest_makereport  # noqa: F401 - hooks
 
 pytest_plugins = ["pytester"]
@@ -27,3 +42,9 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    # the run's compilation cache goes with the run (the controller finishes after its workers)
+    if not os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("JAX_COMPILATION_CACHE_DIR") == _CACHE:
+        shutil.rmtree(_CACHE, ignore_errors=True)

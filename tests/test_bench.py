@@ -16,7 +16,9 @@ from relightjax.scene import load_scene
 
 def test_run_bench_demo_contract(tmp_path):
     out = tmp_path / "bench.json"
-    res = run_bench(demo_scene_path(), frames=2, json_path=out)
+    # a twentieth of a megapixel: the contract is the keys and their types, not the size (full size
+    # cost 72 s of a 2-core CI, mostly the bake)
+    res = run_bench(demo_scene_path(), frames=2, json_path=out, scale_mp=0.05)
     for key in CONTRACT_KEYS:
         assert key in res, key
         v = res[key]
