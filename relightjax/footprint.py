@@ -222,9 +222,15 @@ def refine(term: Float[Array, " Np"], facing: Bool[Array, " Np"], samples: Surfa
     mask = edge_mask(term, facing, shape, jnp.where(soft, opts.penumbra_px, 0))
     mask_x = jnp.concatenate([mask, jnp.zeros((1,), bool)])  # slot Np: outside the image
     per_tile = jnp.sum(mask_x[tiles].astype(jnp.int32), 1)
-    # a chunk of tiles is a whole number of the index's packets
-    per = max(1, CHUNK // B) if index is None else max(1, -(-CHUNK // index.ppos.shape[2]) * index.ppos.shape[2] // B)
+    per = max(1, CHUNK // B)
     Kt = -(-max(1, Nt // opts.budget) // per) * per
+    if index is not None:
+        # one chunk of the whole budget, a whole number of the index's packets: each query
+        # redoes the O(triangles) block setup (chunks of 1024 pixels ran 8.5x the frame at 102k
+        # triangles), while packets without edge pixels test no block
+        P = index.ppos.shape[2]
+        Kt = -(-Kt * B // P) * P // B if (P % B == 0) else Kt
+        per = Kt
     tsel = jnp.nonzero(per_tile > 0, size=Kt, fill_value=Nt)[0]
     count = jnp.sum(per_tile)
     if index is not None:
