@@ -93,10 +93,11 @@ def _residuals(y, args):
 
 @eqx.filter_jit
 def _solve(y0, s0, width, w, data, geom, scale, hmap, rtol, max_steps):
-    # the damped Gauss-Newton step through the 8 x 8 normal equations (Cholesky) rather than a QR
-    # of the (3 M, 8) Jacobian: on the demo card 6.5x faster a step at the same answers
-    # (docs/performance.md, "Light fit")
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=rtol * 1e-2, linear_solver=lx.Normal(lx.Cholesky()))
+    # the damped step through a QR of the (3 M, 8) Jacobian (optimistix's default). The 8 x 8 normal
+    # equations (lx.Normal(lx.Cholesky())) were 6.5x faster a step on the demo card at the same
+    # answer, but they square the condition number: in float32 the bounce-light card of
+    # tests/test_calibrate.py then reached max_steps from every start (docs/performance.md)
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=rtol * 1e-2, linear_solver=lx.QR())
     args = (s0, width, w, data, geom, scale, hmap)
     sol = optx.least_squares(_residuals, solver, y0, args=args, max_steps=max_steps, throw=False)
     r = _residuals(sol.value, args)
