@@ -21,7 +21,8 @@ from jaxtyping import Array, Float
 from .geometry import Geometry
 from .irradiance import (Surface, combine, point_term, soft_sun_term, sky_visibility, sphere_directions,
                          sun_cone_samples)
-from .lights import Lighting, point_internal
+from .lamp import lamp_samples, lamp_term
+from .lights import Lighting, point_internal, point_radii
 from .raster import GBuffer
 
 if TYPE_CHECKING:
@@ -120,12 +121,26 @@ def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: Bak
         else:
             cos = jnp.maximum(jnp.asarray(d, jnp.float32) @ surf.normal, 0.0)
             suns.append(jnp.where(surf.valid, cos, 0.0))
-    points = [_point(surf, point_light_internal(geom, lighting, j), geom, shadows=options.shadows)
-              for j in range(lighting.num_points)]
+    points = [point_light_term(surf, geom, lighting, j, options) for j in range(lighting.num_points)]
     sun_terms = jnp.stack(suns) if suns else jnp.zeros((0, N), jnp.float32)
     point_terms = jnp.stack(points) if points else jnp.zeros((0, N), jnp.float32)
     I = _combine(lighting.ambient, sky, lighting.sun_irradiance, sun_terms, lighting.point_intensity, point_terms)
     return I.T, sky, sun_terms, point_terms
+
+
+_lamp = jax.jit(lamp_term)
+
+
+def point_light_term(surf: Surface, geom: Geometry, lighting: Lighting, j: int, options: BakeOptions):
+    """Point light ``j``'s unit term at ``surf``: a hard point light, or with a radius > 0 (and
+    shadows) a spherical lamp's soft shadow over ``options.sun_samples`` points of the lamp
+    (:func:`~relightjax.lamp.lamp_term`, seeded like the suns' discs)."""
+    pos = point_light_internal(geom, lighting, j)
+    radius = float(point_radii(lighting)[j])
+    if radius > 0 and options.shadows and options.sun_samples > 1:
+        pts = jnp.asarray(lamp_samples(options.sun_samples, options.seed + 2000 + j))
+        return _lamp(surf, pos, jnp.float32(radius / geom.scale), pts, geom)
+    return _point(surf, pos, geom, shadows=options.shadows)
 
 
 def _shadow_edges(term: np.ndarray, valid: np.ndarray, rel: float = 0.05) -> np.ndarray:

@@ -7,8 +7,9 @@ centre term by the mean of ``k`` sub-samples:
 
 - *mask* (jitted, per light): pixels that face the light and whose centre visibility differs
   from a 4-neighbour's that also faces it; for a soft light (sun with ``angular_diameter_deg >
-  0``) the mask is widened by :attr:`FrameFootprint.penumbra_px` pixels (the penumbra around
-  the hard edge of the centre direction);
+  0``, a point light with ``radius > 0``) the mask is widened by
+  :attr:`FrameFootprint.penumbra_px` pixels (the penumbra around the hard edge of the centre
+  direction);
 - *static budget*: at most ``1 / budget`` of the image's 4x4 tiles per light, those holding
   edge pixels, picked with a fixed-size compaction (``jnp.nonzero(size=K)`` over the tiles,
   raster order; over the pixels it cost half a demo frame) and processed in chunks while any
@@ -19,7 +20,9 @@ centre term by the mean of ``k`` sub-samples:
   Jacobian, a few percent for usual lenses) intersected with the plane of the
   centre sample's own triangle, so they keep its normal and own triangle; for a soft sun
   sub-sample ``j`` also takes its own direction on the disc (stratified, uniform in solid
-  angle), so the mean integrates the pixel's box filter and the sun's disc together;
+  angle), so the mean integrates the pixel's box filter and the sun's disc together; for a
+  spherical lamp sub-sample ``j`` aims at the lamp's point ``j`` (:mod:`relightjax.lamp`: the
+  bake's shadow model, a cosine-weighted lit fraction of the lamp's disc);
 - *shadow rays*: brute force for small meshes; with a :class:`~relightjax.accel.ShadowIndex`
   the sub-samples are packed into packets of their own (the selected pixels sorted by their
   screen tile, :func:`subsample_index`) against the index's triangle blocks, never points x
@@ -42,6 +45,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import Geometry
 from .irradiance import Surface, point_term, sun_term
+from .lamp import frame_lamp_points, lamp_finish, lamp_parts
 from .shadow import orthonormal_basis
 
 CHUNK = 1024  # pixels per pass of the sub-sample loop (rounded to the index's packets)
@@ -206,11 +210,13 @@ def tile_table(shape: tuple[int, int], Np: int) -> np.ndarray:
 
 
 def refine(term: Float[Array, " Np"], facing: Bool[Array, " Np"], samples: Surface, shape, rays: PixelRays,
-           opts: FrameFootprint, soft, sub_term):
+           opts: FrameFootprint, soft, sub_term, finish=None):
     """``term`` with its shadow-edge pixels replaced by the mean of ``opts.samples`` sub-samples.
 
     ``sub_term(surface, j)``: the light's unit term at sub-samples ``j`` (its direction/position
-    sample ``j``); ``soft`` (traced bool): widen the mask by the penumbra. The compaction is
+    sample ``j``), or a tuple of arrays summed separately and turned into the pixel's value by
+    ``finish(sums)`` (default: the mean of the single term); ``soft`` (traced bool): widen the
+    mask by the penumbra. The compaction is
     over ``TILE x TILE`` tiles (a full-image ``nonzero`` cost half a demo frame): at most
     ``Nt // budget`` tiles holding edge pixels, processed in chunks while there are any.
     Returns ``(term, refined, overflow)``: the counts of refined pixels and of edge pixels left
@@ -243,6 +249,7 @@ def refine(term: Float[Array, " Np"], facing: Bool[Array, " Np"], samples: Surfa
     refined = jnp.sum(per_x[tsel])
     ntiles = jnp.sum((tsel < Nt).astype(jnp.int32))
     offsets, _ = opts.strata()
+    nparts = 0 if finish is None else len(jax.eval_shape(lambda: sub_term(samples, 0)))
 
     def chunk(c, out):
         # the selected tiles (first in tsel) ``per`` at a time: the work follows the edges found,
@@ -258,10 +265,12 @@ def refine(term: Float[Array, " Np"], facing: Bool[Array, " Np"], samples: Surfa
             q = Q[j]
             sub = Surface(position=q, normal=n, tri=own, valid=valid,
                           index=None if index is None else subsample_index(index, q, n, own, valid))
-            return acc + sub_term(sub, j), None
+            return jax.tree.map(jnp.add, acc, sub_term(sub, j)), None
 
-        acc, _ = jax.lax.scan(body, jnp.zeros(ci.shape, term.dtype), jnp.arange(opts.samples))
-        return out.at[jnp.where(ok, ci, Np)].set(acc / opts.samples, mode="drop")
+        z = jnp.zeros(ci.shape, term.dtype)
+        acc, _ = jax.lax.scan(body, z if finish is None else tuple(z for _ in range(nparts)), jnp.arange(opts.samples))
+        val = acc / opts.samples if finish is None else finish(acc)
+        return out.at[jnp.where(ok, ci, Np)].set(val, mode="drop")
 
     out = jax.lax.fori_loop(0, (ntiles + per - 1) // per, chunk, term)
     return out, refined, count - refined
@@ -288,10 +297,32 @@ def sun_term_footprint(samples: Surface, direction, diameter_deg, geom: Geometry
                   lambda sub, j: sun_term(sub, dirs[j], geom))
 
 
-def point_term_footprint(samples: Surface, position, geom: Geometry, shape, rays: PixelRays, opts: FrameFootprint):
+def point_term_footprint(samples: Surface, position, geom: Geometry, shape, rays: PixelRays, opts: FrameFootprint,
+                         radius=None):
     """A new point light's unit term (internal-frame ``position``) with the footprint of its
-    shadow-edge pixels: ``(term (Np,), refined, overflow)``."""
+    shadow-edge pixels: ``(term (Np,), refined, overflow)``.
+
+    ``radius`` (traced, internal units; None: a hard point light): where > 0 the light is a
+    spherical lamp (:mod:`relightjax.lamp`) and a refined pixel gets the bake's shadow model,
+    ``mean_j H_c(q_j) * sum_j H_j V_j / sum_j H_j`` over its sub-pixels ``q_j`` paired with the
+    lamp's points ``j`` (:func:`~relightjax.lamp.frame_lamp_points`), the mask widened by the
+    penumbra; elsewhere the centre's hard term (exact where the whole lamp is visible). A
+    radius of 0 gives the hard light's values bit for bit."""
     term = _materialised(jnp.all(jnp.isfinite(position)), lambda: point_term(samples, position, geom), samples.size)
     facing = samples.valid & (_dot(samples.normal, position[:, None] - samples.position) > 0)
-    return refine(term, facing, samples, shape, rays, opts, jnp.zeros((), bool),
-                  lambda sub, j: point_term(sub, position, geom))
+    if radius is None:
+        return refine(term, facing, samples, shape, rays, opts, jnp.zeros((), bool),
+                      lambda sub, j: point_term(sub, position, geom))
+    _, uv = opts.strata()
+    unit = jnp.asarray(frame_lamp_points(uv, opts.seed))
+    soft = radius > 0
+
+    def sub_term(sub, j):
+        num, den = lamp_parts(sub, position, radius, unit[j], geom)
+        return num, den, point_term(sub, position, geom, shadows=False)
+
+    def finish(acc):
+        num, den, hc = acc
+        return jnp.where(soft, lamp_finish(hc / opts.samples, num, den), num / opts.samples)
+
+    return refine(term, facing, samples, shape, rays, opts, soft, sub_term, finish)

@@ -8,7 +8,9 @@ irradiance ``E`` shows pixel value ``E / pi``.
 - ambient: the paper's constant ``I_a`` (irradiance on an unoccluded surface from the sky);
 - suns: directional, ``direction`` points from the scene toward the sun (unit), ``irradiance`` on
   a surface facing the sun, ``angular_diameter_deg`` (> 0 gives penumbrae in the bake);
-- points: ``position`` and radiant ``intensity``; irradiance ``intensity * cos(theta) / r^2``.
+- points: ``position`` and radiant ``intensity``; irradiance ``intensity * cos(theta) / r^2``;
+  an optional ``radius`` makes a spherical area lamp of that intensity (the same unoccluded
+  irradiance, soft shadows: :mod:`relightjax.lamp`).
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ class Lighting(eqx.Module):
     reached by recentring the pair ``(hi - centre_hi) + (lo - centre_lo)``, as exact as float64
     recentring on the host (:func:`point_internal`). A lighting built without it (None) or
     whose ``point_position`` is replaced without it gets float32 positions, as given.
+
+    ``point_radius (P,)`` or None: spherical lamps' radii in world units (0: a hard point
+    light); None (what :meth:`create` makes when no radius is > 0) is all zeros.
     """
 
     ambient: Float[Array, "3"]
@@ -50,6 +55,7 @@ class Lighting(eqx.Module):
     point_position: Float[Array, "P 3"]
     point_intensity: Float[Array, "P 3"]
     point_position_lo: Float[Array, "P 3"] | None = None
+    point_radius: Float[Array, " P"] | None = None
 
     @staticmethod
     def create(
@@ -60,7 +66,7 @@ class Lighting(eqx.Module):
         """Build from plain Python values.
 
         ``suns``: iterable of ``(direction, irradiance[, angular_diameter_deg])``;
-        ``points``: iterable of ``(position, intensity)``. Sun directions are normalised.
+        ``points``: iterable of ``(position, intensity[, radius])``. Sun directions are normalised.
         """
         suns = [tuple(s) for s in suns]
         points = [tuple(p) for p in points]
@@ -72,6 +78,7 @@ class Lighting(eqx.Module):
         pp64 = np.array([p[0] for p in points], np.float64).reshape(-1, 3)
         pp = pp64.astype(np.float32)
         pi_ = np.array([p[1] for p in points], np.float32).reshape(-1, 3)
+        pr = np.array([p[2] if len(p) > 2 and p[2] is not None else 0.0 for p in points], np.float32).reshape(-1)
         return Lighting(
             ambient=jnp.asarray(np.asarray(ambient, np.float32).reshape(3)),
             sun_direction=jnp.asarray(sd.astype(np.float32)),
@@ -80,6 +87,7 @@ class Lighting(eqx.Module):
             point_position=jnp.asarray(pp),
             point_intensity=jnp.asarray(pi_),
             point_position_lo=jnp.asarray((pp64 - pp.astype(np.float64)).astype(np.float32)),
+            point_radius=jnp.asarray(pr) if np.any(pr > 0) else None,
         )
 
     @property
@@ -103,10 +111,19 @@ class Lighting(eqx.Module):
         pos = np.asarray(self.point_position, np.float64)
         if self.point_position_lo is not None:
             pos = pos + np.asarray(self.point_position_lo, np.float64)
-        for p, i in zip(pos, np.asarray(self.point_intensity)):
-            lights.append({"type": "point", "position": [float(x) for x in p],
-                           "intensity": [float(x) for x in i]})
+        for p, i, r in zip(pos, np.asarray(self.point_intensity), np.asarray(point_radii(self))):
+            item = {"type": "point", "position": [float(x) for x in p], "intensity": [float(x) for x in i]}
+            if r > 0:
+                item["radius"] = float(r)
+            lights.append(item)
         return {"ambient": [float(x) for x in np.asarray(self.ambient)], "lights": lights}
+
+
+def point_radii(lighting: Lighting) -> Float[Array, " P"]:
+    """The point lights' radii ``(P,)`` in world units (zeros where ``point_radius`` is None)."""
+    if lighting.point_radius is None:
+        return jnp.zeros((lighting.num_points,), jnp.float32)
+    return lighting.point_radius
 
 
 def point_internal(lighting: Lighting, j: int, centre, scale: float) -> Float[Array, "3"]:

@@ -83,6 +83,7 @@ class Relighter(eqx.Module):
     indirect_o: Float[Array, "L0 3 N"] | None = None
     rays: PixelRays | None = None
     footprint: FrameFootprint | None = eqx.field(static=True, default=None)
+    point_radius_o: Float[Array, " P0"] | None = None
 
     @staticmethod
     def build(photo: Float[Array, "H W 3"], gb: GBuffer, geom: Geometry, baked: Bake,
@@ -161,7 +162,8 @@ class Relighter(eqx.Module):
             sun_direction_o=lo.sun_direction, sun_diameter_o=lo.sun_angular_diameter_deg,
             sun_terms_o=pad(np.asarray(sun_terms, np.float32)), point_position_o=lo.point_position,
             point_terms_o=pad(np.asarray(point_terms, np.float32)), geom=geom, shape=tuple(shape),
-            transport=transport, indirect_o=None if indirect is None else pad(indirect.terms))
+            transport=transport, indirect_o=None if indirect is None else pad(indirect.terms),
+            point_radius_o=lo.point_radius)
 
     @property
     def num_samples(self) -> int:
@@ -219,9 +221,9 @@ class Relighter(eqx.Module):
                 return sun_term_footprint(s, d, a, self.geom, shape, rays, fp)
             return sun_term(s, d, self.geom), none, none
 
-        def new_point(pi):
+        def new_point(pi, radius):
             if on:
-                return point_term_footprint(s, pi, self.geom, shape, rays, fp)
+                return point_term_footprint(s, pi, self.geom, shape, rays, fp, radius)
             return point_term(s, pi, self.geom), none, none
 
         # every new light's term comes out of a lax.cond: XLA:CPU never fuses a cond's result
@@ -240,11 +242,17 @@ class Relighter(eqx.Module):
         def point(j):
             p = lighting.point_position[j]
             pi = point_light_internal(self.geom, lighting, j)
+            # a lamp's radius (None: hard point lights) softens its shadow edges in the footprint
+            # mode; a light matches an original one only with the same radius
+            radius = None if lighting.point_radius is None else lighting.point_radius[j] / jnp.float32(self.geom.scale)
             if self.point_position_o.shape[0] == 0:
-                return jax.lax.cond(jnp.all(jnp.isfinite(pi)), lambda: new_point(pi), zero)
-            same = jnp.all(self.point_position_o == p, -1)
+                return jax.lax.cond(jnp.all(jnp.isfinite(pi)), lambda: new_point(pi, radius), zero)
+            r_o = jnp.zeros(self.point_position_o.shape[0]) if self.point_radius_o is None else self.point_radius_o
+            r = jnp.zeros(()) if lighting.point_radius is None else lighting.point_radius[j]
+            same = jnp.all(self.point_position_o == p, -1) & (r_o == r)
             k = jnp.argmax(same)
-            return jax.lax.cond(jnp.any(same), lambda: (self.point_terms_o[k], none, none), lambda: new_point(pi))
+            return jax.lax.cond(jnp.any(same), lambda: (self.point_terms_o[k], none, none),
+                                lambda: new_point(pi, radius))
 
         # a static loop over the (few) lights: outside vmap each lax.cond really skips the
         # shadow test of a light that matches a baked one

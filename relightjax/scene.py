@@ -42,7 +42,7 @@ _TOP_KEYS = ("mesh", "image", "image_colorspace", "camera", "lighting", "calibra
 _CAMERA_KEYS = ("width", "height", "K", "world_to_camera", "dist")
 _LIGHTING_KEYS = ("ambient", "lights")
 _LIGHT_KEYS = {"sun": ("type", "direction", "irradiance", "angular_diameter_deg"),
-               "point": ("type", "position", "intensity")}
+               "point": ("type", "position", "intensity", "radius")}
 _CALIBRATION_KEYS = ("parts", "mask", "albedo")
 _CAPTURE_KEYS = ("time", "latitude", "longitude", "altitude", "north", "up", "sun_std_deg")
 _DIST_SIZES = (0, 4, 5, 8, 12)  # what Camera supports (no tilt terms)
@@ -131,7 +131,14 @@ def parse_lighting(data, path, key_prefix: str = "lighting") -> Lighting:
         else:
             position = ctx.vector(item["position"], 3, _join(k, "position"), "[x, y, z]")
             intensity = ctx.vector(item["intensity"], 3, _join(k, "intensity"), "[r, g, b]", nonneg=True)
-            points.append((position, intensity))
+            radius = 0.0
+            if item.get("radius") is not None:
+                rkey = _join(k, "radius")
+                what = "a lamp radius in world units (a finite number >= 0)"
+                radius = ctx.number(item["radius"], rkey, what)
+                if not 0.0 <= radius < 3e38:  # float32 keeps it finite
+                    ctx.fail(rkey, f"expected {what}, got {_desc(item['radius'])}")
+            points.append((position, intensity, radius))
     return Lighting.create(ambient=ambient, suns=suns, points=points)
 
 
