@@ -61,8 +61,8 @@ def relight_mixed(L_o: np.ndarray, Io_sub: np.ndarray, Ir_sub: np.ndarray, w: np
                   eps: float = 0.0) -> np.ndarray:
     """Relit values ``(..., 3)`` of mixed pixels (``L_o (..., 3)``, sub-samples ``(..., s, 3)``): ``L_o J_r / J_o`` with ``J`` the albedo-weighted
     sub-sample irradiance (``w=None``: equal weights, the coverage-weighted mean, i.e. what a
-    constant albedo across the pixel gives). ``eps``: added to both ``J`` (a pixel in full
-    shadow without ambient, ``J_o = 0``, then keeps ``L_o * J_r / eps``-bounded values)."""
+    constant albedo across the pixel gives). ``eps``: added to both ``J`` (regularises ``J_o = 0``,
+    a pixel in full shadow without ambient; 0 where ``J_o + eps = 0``)."""
     if w is None:
         w = np.ones(np.shape(Io_sub))
     Jo = weighted_irradiance(Io_sub, w)

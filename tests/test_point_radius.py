@@ -13,7 +13,7 @@ from relightjax.errors import SceneError
 from relightjax.footprint import FrameFootprint, PixelRays, point_term_footprint
 from relightjax.geometry import prepare_geometry
 from relightjax.irradiance import point_term
-from relightjax.lamp import lamp_samples
+from relightjax.lamp import lamp_samples, lamp_term
 from relightjax.lights import Lighting
 from relightjax.raster import rasterize
 from relightjax.relight import Relighter
@@ -34,6 +34,20 @@ def roof_scene():
     geom = prepare_geometry(*concat(ground, roof))
     cam = look_at_camera([0.05, 0.0, 5.0], [0.05, 0.0, 0.0], 48, 32, 160.0, up=(0, 1, 0))
     return geom, cam
+
+
+def tessellated_roof_scene(n=12):
+    """:func:`roof_scene` with the ground as an ``n x n`` grid of quads (2 n^2 + 2 triangles, so
+    surfaces get a shadow index)."""
+    xs = np.linspace(-6, 6, n + 1)
+    X, Y = np.meshgrid(xs, xs, indexing="ij")
+    V = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a = (i * (n + 1) + j).ravel()
+    F = np.concatenate([np.stack([a, a + n + 1, a + n + 2], 1), np.stack([a, a + n + 2, a + 1], 1)])
+    roof = quad([[-6, -6, ROOF_Z], [EDGE_X, -6, ROOF_Z], [EDGE_X, 6, ROOF_Z], [-6, 6, ROOF_Z]])
+    geom = prepare_geometry(*concat((V, F), roof))
+    return geom, roof_scene()[1]
 
 
 def cap_lit_fraction(xy, n=96):
@@ -230,3 +244,29 @@ def test_radius_key_reads_writes_and_is_validated(tmp_path):
         d["lights"][0]["radius"] = bad
         with pytest.raises(SceneError, match=r"L\.yaml.*lights\[0\]\.radius.*lamp radius"):
             parse_lighting(d, "L.yaml", "")
+
+
+def test_index_and_brute_force_agree_for_a_lamp():
+    # the lamp's points are ordinary point lights: the shadow index gives the brute-force
+    # result bit for bit, in the bake's lamp term and in the frame's refined pixels
+    geom, cam = tessellated_roof_scene()
+    assert geom.num_triangles >= 256
+    gb = rasterize(geom, cam)
+    lt = lamp_lighting()
+    pos = point_light_internal(geom, lt, 0)
+    rad = jnp.float32(RADIUS / geom.scale)
+    pts = jnp.asarray(lamp_samples(16, 5))
+    rays = PixelRays.of_camera(cam, geom)
+    fp = FrameFootprint(samples=4, budget=2, penumbra_px=3)
+    out = []
+    for index in (True, False):
+        surf = surface_from_gbuffer(gb, geom, index=index)
+        assert (surf.index is not None) == index
+        t, n, _ = point_term_footprint(surf, pos, geom, gb.shape, rays, fp, rad)
+        out.append((np.asarray(lamp_term(surf, pos, rad, pts, geom)), np.asarray(t), int(n),
+                    np.asarray(point_term(surf, pos, geom))))
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    assert out[0][2] == out[1][2] > 0
+    pen = np.abs(out[0][0] - out[0][3]) > 0.05 * out[0][3].max()  # the penumbra: soft differs from hard
+    assert pen.sum() >= 20
