@@ -19,8 +19,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .geometry import Geometry
-from .irradiance import (Surface, combine, point_term, soft_sun_term, sky_visibility, sphere_directions,
-                         sun_cone_samples)
+from .irradiance import (Surface, bucket_size, combine, pad_host, point_term, soft_sun_term, sky_visibility,
+                         sphere_directions, sun_cone_samples)
 from .lamp import lamp_samples, lamp_term
 from .lights import Lighting, point_internal, point_radii
 from .raster import GBuffer
@@ -102,7 +102,24 @@ def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: Bak
                  sky=None):
     """Unit terms and ``I_o`` at arbitrary surface samples: ``(I_o (N,3), sky (N,), suns (S,N), points (P,N))``.
     ``sky (N,)``: a sky visibility to use instead of the options' (indirect light supplies the
-    escaped share of its gather rays)."""
+    escaped share of its gather rays).
+
+    Without a shadow index the samples are padded (invalid, on the host) to
+    :func:`~relightjax.irradiance.bucket_size` and the results cut back to ``N``: every term is
+    per sample, so the padding changes no value, and counts of one bucket share the compiled
+    programs."""
+    N = surf.size
+    k = bucket_size(N) - N if surf.index is None else 0
+    if k == 0:
+        return _bake_surface_at(surf, geom, lighting, options, sky)
+    if sky is not None:
+        sky = jax.device_put(pad_host(np.asarray(sky, np.float32).reshape(N), k, 0.0))
+    out = _bake_surface_at(surf.padded(k), geom, lighting, options, sky)
+    cut = lambda a, axis: jax.device_put(np.ascontiguousarray(np.asarray(a)[(slice(None),) * axis + (slice(0, N),)]))
+    return cut(out[0], 0), cut(out[1], 0), cut(out[2], 1), cut(out[3], 1)
+
+
+def _bake_surface_at(surf: Surface, geom: Geometry, lighting: Lighting, options: BakeOptions, sky):
     N = surf.size
     if sky is not None:
         sky = jnp.where(surf.valid, jnp.asarray(sky, jnp.float32), 0.0)

@@ -30,6 +30,30 @@ if TYPE_CHECKING:
 from .shadow import occluded_directional_soa, occluded_toward_point_soa, offset_points_soa
 
 
+# Sample counts up to BUCKET_MAX are padded to the next power of two (at least BUCKET_MIN) where
+# the work is per sample (:meth:`Surface.from_points`, :func:`~relightjax.bake.bake_surface`), so
+# the many small counts of one run (footprint sub-pixels, per-vertex levels, scaled images)
+# share compiled programs: the tiny accuracy run compiled soft_sun_term at 7 counts for 53 s.
+# Larger counts (whole images) stay as they are: padding would cost memory and a count repeats.
+BUCKET_MIN = 4096
+BUCKET_MAX = 1 << 18
+
+
+def bucket_size(n: int) -> int:
+    """The padded length for ``n`` per-sample items: ``n`` itself above :data:`BUCKET_MAX`, else
+    the next power of two, at least :data:`BUCKET_MIN` (``n = 0`` stays 0)."""
+    if n <= 0 or n > BUCKET_MAX:
+        return n
+    return max(BUCKET_MIN, 1 << (n - 1).bit_length())
+
+
+def pad_host(a: np.ndarray, k: int, value) -> np.ndarray:
+    """``a`` followed by ``k`` entries of ``value`` along its last axis (numpy)."""
+    if k == 0:
+        return a
+    return np.concatenate([a, np.full(a.shape[:-1] + (k,), value, a.dtype)], -1)
+
+
 class Surface(eqx.Module):
     """Flattened surface samples: what a G-buffer (or the vertices of a mesh) gives.
 
@@ -54,13 +78,29 @@ class Surface(eqx.Module):
         """From ``(N, 3)`` positions (internal frame) and unit normals; offsets the positions
         off the surface for shadow rays unless ``offset=False``
         (:func:`~relightjax.shadow.offset_points_soa`: with ``geom`` and ``tri`` each sample is
-        snapped onto its own triangle's plane first and the offset is local to it)."""
-        p = jnp.asarray(position, jnp.float32).T
-        n = jnp.asarray(normal, jnp.float32).T
+        snapped onto its own triangle's plane first and the offset is local to it).
+
+        Concrete inputs are laid out on the host and the offset runs at :func:`bucket_size` samples
+        (zero-padded, cut back to ``N``): sample counts of one bucket share one compiled program."""
+        if any(isinstance(a, jax.core.Tracer) for a in (position, normal, tri, valid)):
+            p = jnp.asarray(position, jnp.float32).T
+            n = jnp.asarray(normal, jnp.float32).T
+            N = p.shape[1]
+            tri = jnp.full((N,), -1, jnp.int32) if tri is None else jnp.asarray(tri, jnp.int32)
+            valid = jnp.ones((N,), bool) if valid is None else jnp.asarray(valid, bool)
+            return Surface(position=offset_points_soa(p, n, tri, geom) if offset else p, normal=n, tri=tri,
+                           valid=valid)
+        p = np.ascontiguousarray(np.asarray(position, np.float32).reshape(-1, 3).T)
+        n = np.ascontiguousarray(np.asarray(normal, np.float32).reshape(-1, 3).T)
         N = p.shape[1]
-        tri = jnp.full((N,), -1, jnp.int32) if tri is None else jnp.asarray(tri, jnp.int32)
-        valid = jnp.ones((N,), bool) if valid is None else jnp.asarray(valid, bool)
-        return Surface(position=offset_points_soa(p, n, tri, geom) if offset else p, normal=n, tri=tri, valid=valid)
+        t = np.full((N,), -1, np.int32) if tri is None else np.asarray(tri, np.int32).reshape(N)
+        v = np.ones((N,), bool) if valid is None else np.asarray(valid, bool).reshape(N)
+        if offset:
+            k = bucket_size(N) - N
+            pp, nn, tt = (pad_host(a, k, x) for a, x in ((p, 0.0), (n, 0.0), (t, -1)))
+            p = np.asarray(offset_points_soa(*jax.device_put((pp, nn, tt)), geom))[:, :N]
+        # device_put, not jnp.asarray: the latter compiles a program per shape (lax.stage)
+        return Surface(*jax.device_put((p, n, t, v)))
 
     @property
     def size(self) -> int:
@@ -72,7 +112,10 @@ class Surface(eqx.Module):
         multiple of 16 long (XLA:CPU ran the shadow loops of an odd count several times slower)."""
         if k == 0:
             return self
-        pad = lambda a, v: jnp.concatenate([a, jnp.full(a.shape[:-1] + (k,), v, a.dtype)], -1)
+        if any(isinstance(a, jax.core.Tracer) for a in (self.position, self.normal, self.tri, self.valid)):
+            pad = lambda a, v: jnp.concatenate([a, jnp.full(a.shape[:-1] + (k,), v, a.dtype)], -1)
+        else:  # on the host: no program compiled per sample count
+            pad = lambda a, v: jax.device_put(pad_host(np.asarray(a), k, v))
         index = None
         if self.index is not None:
             from .accel import pad_index

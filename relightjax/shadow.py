@@ -50,6 +50,7 @@ OFFSET_ULPS = 64.0
 OFFSET_REL = 2e-5
 
 
+@jax.jit
 def offset_points_soa(points: Float[Array, "3 N"], normals: Float[Array, "3 N"],
                       tri: Int[Array, " N"] | None = None, geom: Geometry | None = None) -> Float[Array, "3 N"]:
     """Move ray origins ``(3, N)`` (internal frame) off their surface along the unit normals
@@ -62,6 +63,8 @@ def offset_points_soa(points: Float[Array, "3 N"], normals: Float[Array, "3 N"],
     offset only has to clear the neighbours' rounding. Without them the offset is the same
     number of spacings of ``max(|p|, 1)`` (unsnapped positions may carry the rounding of a ray
     from a camera a few scene radii away).
+
+    Jitted (one program per sample count, instead of ~20 op-by-op ones).
     """
     eps = jnp.finfo(points.dtype).eps
     mag = jnp.max(jnp.abs(points), axis=0)

@@ -1,3 +1,5 @@
+import ctypes
+import gc
 import os
 import shutil
 import sys
@@ -30,12 +32,46 @@ pytest_plugins = ["pytester"]
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
+def _malloc_trim():
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """After each test file, drop JAX's in-memory caches of traced and compiled programs and hand
+    the freed memory back to the OS. A pytest-xdist worker runs many files, and every program
+    compiled stays resident otherwise (a worker grew to 2 GiB halfway through the suite and a
+    single process peaked at 6.1 GiB); a later file that needs a program again reads it back
+    from the run's persistent compilation cache."""
+    yield
+    jax.clear_caches()
+    gc.collect()
+    _malloc_trim()
+
+
 def pytest_addoption(parser):
     parser.addoption("--run-slow", action="store_true", default=False,
                      help="also run tests marked slow (24 MP, a million triangles: minutes each)")
 
 
+# The longest test files first (measured, -n 2 --dist loadfile; docs/performance.md "Test suite"):
+# pytest-xdist hands out whole files in collection order, so a long file collected late (the
+# alphabet puts test_runtime_vs_error near the end) kept one worker busy while the other idled.
+# Longest-first keeps the two workers' totals within about one short file of each other.
+LONG_FILES_FIRST = ()
+
+
+def _order_longest_first(items):
+    rank = {name: i for i, name in enumerate(LONG_FILES_FIRST)}
+    key = lambda item: rank.get(os.path.basename(str(item.path)), len(rank))
+    items[:] = sorted(items, key=key)  # stable: within a file (and among the rest) the order stays
+
+
 def pytest_collection_modifyitems(config, items):
+    _order_longest_first(items)
     if config.getoption("--run-slow") or os.environ.get("RELIGHTJAX_RUN_SLOW") == "1":
         return
     skip = pytest.mark.skip(reason="slow: run with --run-slow (or RELIGHTJAX_RUN_SLOW=1)")

@@ -1,176 +1,39 @@
 """Every config in configs/ runs through ``relightjax run CONFIG --small`` (its ``small`` block: a
 tenth of the size for the relight configs, with interreflection off (its ``auto`` probe costs
 ~14 s of CPU even at 64x48: paper_fig1 --small took 41.7 s of CPU with it, 27.4 s without), 40x30 Mitsuba ``scalar_rgb`` renders at 4 spp for the
-reference kinds) and writes what it promises: the resolved config (which resolves to itself), the
-images, figures, videos, JSON and Markdown of its kind, with numbers that say the physics held
-(relighting beats the unrelit photo against the ground truth; estimates near the true light).
+reference kinds) and writes what it promises (tests/runner_checks.py has the checks of each kind).
+
+The configs are run by the tests/test_runner_*.py files, a group of configs each (so
+``--dist loadfile`` spreads them over the workers); this file checks every config is in exactly
+one group, that every kind has a config, and the runner's errors.
 
 The three Mitsuba kinds share one folder of bundles (their small render settings are the same),
-so the courtyard is rendered once; runtime_vs_error is cut to a baseline and two knobs here (its
-own test, tests/test_runtime_vs_error.py, runs the whole small grid).
+so the courtyard is rendered once (tests/test_runner_reference.py); runtime_vs_error is cut to a
+baseline and two knobs there (its own test, tests/test_runtime_vs_error.py, runs the whole small grid).
 """
 
 from __future__ import annotations
 
-import glob
-import json
-import math
+import collections
 import os
 
-import pytest
-import yaml
+from runner_checks import CONFIGS, GROUPS, kind_of
 
 from relightjax.cli import main
-from relightjax.experiment import KINDS, load_config, resolve_config
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CONFIGS = sorted(glob.glob(os.path.join(ROOT, "configs", "*.yaml")))
-MITSUBA_KINDS = ("accuracy", "interreflection", "runtime_vs_error", "crude_vs_fitted")
-# runtime_vs_error at the accuracy kinds' small render settings, a baseline and two knobs
-RVE_RENDER = ("render={resolution: [40, 30], spp: 4, white_spp: 4, aux_spp: 4, max_depth: -1, seed: 0, "
-              "noise_seed: 1, variant: scalar_rgb, direct_world: false}")
-RVE_GRID = ("grid={bake_sun_samples: [1], per_vertex: [], vertex_tol: 0.05, vertex_sun_samples: null, "
-            "resolution: [0.5], ratio_upsampled: [], frame_soft_sun: [], bake_sky_samples: []}")
+from relightjax.experiment import KINDS, load_config
 
 
-def _kind(path) -> str:
-    return load_config(path).get("kind") or "relight"
-
-
-@pytest.fixture(scope="module")
-def bundles(tmp_path_factory):
-    return tmp_path_factory.mktemp("bundles")
-
-
-def _finite(x):
-    if isinstance(x, dict):
-        return all(_finite(v) for v in x.values())
-    if isinstance(x, list):
-        return all(_finite(v) for v in x)
-    return not isinstance(x, float) or math.isfinite(x)
-
-
-def _size(path) -> int:
-    assert os.path.isfile(path), path
-    return os.path.getsize(path)
+def test_every_config_is_run_by_one_group():
+    names = collections.Counter(n for g in GROUPS.values() for n in g)
+    assert sorted(names) == sorted(map(os.path.basename, CONFIGS)) and set(names.values()) == {1}, names
+    here = os.path.dirname(os.path.abspath(__file__))
+    assert all(os.path.isfile(os.path.join(here, f"{g}.py")) for g in GROUPS)
 
 
 def test_every_config_has_a_registered_kind_and_a_small_block():
-    assert {_kind(p) for p in CONFIGS} == set(KINDS)  # every kind has a config, every config a kind
+    assert {kind_of(p) for p in CONFIGS} == set(KINDS)  # every kind has a config, every config a kind
     for p in CONFIGS:
         assert isinstance(load_config(p).get("small"), dict), f"{os.path.basename(p)} has no 'small' block"
-
-
-def _check_relight(run, cfg, metrics):
-    H, W = metrics["height"], metrics["width"]
-    for t in cfg["targets"]:
-        n = t["name"]
-        for ext in ("exr", "png"):
-            assert _size(os.path.join(run, f"relit_{n}.{ext}")) > 0
-        e = metrics["targets"][n]
-        assert 0 <= e["ratio_min"] <= e["ratio_max"]
-        if "fig3" in cfg["figures"]:
-            assert _size(os.path.join(run, f"fig3_{n}.png")) > 5_000
-            for k in ("irradiance_o", "irradiance_r", "ratio"):
-                assert _size(os.path.join(run, f"{k}_{n}.exr")) > 0
-        if cfg["specular"]:
-            assert _size(os.path.join(run, f"specular_{n}.exr")) > 0
-            assert _size(os.path.join(run, f"diffuse_{n}.png")) > 0
-        if cfg["metrics"] and t.get("gt"):
-            # the bundle's Mitsuba ground truth: relighting beats leaving the photo as it is
-            assert e["psnr_vs_gt_db"] > e["psnr_photo_vs_gt_db"], (n, e)
-    if "sweep" in cfg:
-        frames = sorted(glob.glob(os.path.join(run, "sweep", "frame_*.png")))
-        assert len(frames) == cfg["sweep"]["steps"] == metrics["sweep"]["frames"]
-        from PIL import Image
-
-        with Image.open(os.path.join(run, "sweep.gif")) as gif:
-            assert gif.n_frames == cfg["sweep"]["steps"] and gif.size == (W, H)
-    from relightjax.io import read_image
-
-    img = read_image(os.path.join(run, f"relit_{cfg['targets'][0]['name']}.exr")) if cfg["targets"] else None
-    assert img is None or img.shape == (H, W, 3)
-
-
-def _check_accuracy(run, cfg):
-    rep = json.loads(open(os.path.join(run, "accuracy.json")).read())
-    assert _finite(rep)
-    sc = rep["scenes"]["courtyard"]
-    assert set(sc["targets"]) == {"sun_moved", "sun_low", "overcast"}
-    for t, m in sc["targets"].items():
-        # relit beats the unrelit photo against Mitsuba's render of the target (measured at this
-        # size: ours 22.10 / 25.74 / 23.39 dB, oracle 22.59 / 26.71 / 23.52 dB, photo 12.99 / 14.63 /
-        # 18.69 dB for sun_moved / sun_low / overcast)
-        assert m["ours"]["psnr"] > m["photo"]["psnr"] + 2.0, (t, m["ours"], m["photo"])
-        assert m["oracle"]["psnr"] > m["photo"]["psnr"] + 2.0, (t, m["oracle"], m["photo"])
-    assert _size(os.path.join(run, "accuracy_errors.png")) > 10_000
-    md = open(os.path.join(run, "accuracy.md")).read()
-    assert md.count("| courtyard | ") >= 3 * 3  # main table, error budget, orientation bias
-
-
-def _check_interreflection(run, cfg):
-    rep = json.loads(open(os.path.join(run, "interreflection.json")).read())
-    sc = rep["scenes"]["courtyard"]
-    assert set(sc["modes"]) == {"off", "on", "auto"}
-    for t, r in sc["targets"].items():
-        for mode in ("off", "on", "auto"):
-            assert math.isfinite(r[mode]["psnr"]) and r[mode]["psnr"] > r["photo"]["psnr"], (t, mode, r)
-        assert r["frame_ms"]["off"] > 0 and r["frame_ms"]["on"] > 0
-    md = open(os.path.join(run, "interreflection.md")).read()
-    assert md.count("| courtyard | ") >= len(sc["targets"]) + 1  # a row per target, the cost row
-
-
-def _check_runtime(run, cfg):
-    rep = json.loads(open(os.path.join(run, "runtime_vs_error.json")).read())
-    labels = {p["label"] for p in rep["points"]}
-    assert {"baseline", "bake 1 sun samples", "image at x0.5"} <= labels, labels
-    for p in rep["points"]:
-        assert p["frame_ms"] > 0 and p["bake_s"] > 0 and abs(p["psnr"] + 20 * math.log10(p["rmse"])) < 1e-6
-    assert rep["pareto"]["courtyard"]["frame"]
-    assert _size(os.path.join(run, "runtime_vs_error.png")) > 10_000
-    md = open(os.path.join(run, "runtime_vs_error.md")).read()
-    assert "](runtime_vs_error.png)" in md and "--small" in md
-
-
-def _check_cvf(run, cfg):
-    rows = json.loads(open(os.path.join(run, "results.json")).read())
-    assert [(os.path.basename(r["bundle"].rstrip("/")), r["condition"]) for r in rows] == [("demo", "clean")]
-    crude = rows[0]["methods"]["crude"]
-    assert "error" not in crude, crude
-    # the paper's crude procedure on the bundled card: measured 1.60 degrees off (docs/crude_vs_fitted.md)
-    assert crude["sun_error_deg"] < 4.0
-    assert set(crude["psnr"]) == set(rows[0]["psnr_true"]) and len(crude["psnr"]) == 3
-    md = open(os.path.join(run, "crude_vs_fitted.md")).read()
-    assert "| demo | clean | crude |" in md and "--small" in md
-
-
-@pytest.mark.parametrize("config", CONFIGS, ids=os.path.basename)
-def test_config_runs_small(config, tmp_path, bundles, capsys):
-    kind = _kind(config)
-    if kind in MITSUBA_KINDS:
-        pytest.importorskip("mitsuba")
-    sets = []
-    if kind in ("accuracy", "interreflection"):
-        sets = [f"out_dir={bundles}"]
-    elif kind == "runtime_vs_error":
-        sets = [RVE_RENDER, RVE_GRID, "frames=2", f"reuse_dirs=[{bundles}]"]
-    argv = ["run", config, "--small", "-o", str(tmp_path)] + [x for s in sets for x in ("--set", s)]
-    assert main(argv) == 0, capsys.readouterr().err
-    runs = glob.glob(os.path.join(tmp_path, "*", "*"))
-    assert len(runs) == 1, runs
-    run = runs[0]
-    cfg_path = os.path.join(run, "config.yaml")
-    cfg = yaml.safe_load(open(cfg_path))
-    assert cfg["kind"] == kind and "small" not in cfg
-    assert resolve_config(cfg, cfg_path) == cfg  # the resolved config reruns the same experiment
-    if kind == "relight":
-        metrics = json.loads(open(os.path.join(run, "metrics.json")).read())
-        assert _finite(metrics)
-        _check_relight(run, cfg, metrics)
-    else:
-        assert cfg.get("markdown") is None and cfg.get("json") is None  # small runs leave docs/ alone
-        {"accuracy": _check_accuracy, "interreflection": _check_interreflection, "runtime_vs_error": _check_runtime,
-         "crude_vs_fitted": _check_cvf}[kind](run, cfg)
 
 
 def test_unknown_key_names_file_and_key(tmp_path, capsys):

@@ -1,0 +1,19 @@
+"""``relightjax run CONFIG --small`` for the paper's Fig. 1 and Fig. 3 configs (checks in
+tests/runner_checks.py)."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from runner_checks import configs, run_small
+
+
+@pytest.fixture(scope="module")
+def bundles(tmp_path_factory):
+    return tmp_path_factory.mktemp("bundles")
+
+
+@pytest.mark.parametrize("config", configs("test_runner_figs"), ids=os.path.basename)
+def test_config_runs_small(config, tmp_path, bundles, capsys):
+    run_small(config, tmp_path, bundles, capsys)
