@@ -91,6 +91,52 @@ def ours_plain_jit(r, lights, frames):
     return out
 
 
+def ours_light_packets(r, lights, d, frames, rounds=3):
+    """Ours with the shadow index's packets re-formed in light space per frame
+    (``accel.RESORT``, ``relightjax.lightspace.relayout``: a ``jnp.argsort`` of one key per sample
+    slot inside the jitted frame) against the default screen tiles: the whole sun-moved frame and
+    the shadow test alone, each variant a jitted function of its own, timed alternately
+    ``rounds`` times (median of the rounds' medians, min of all) so load changes hit both."""
+    from relightjax import accel
+    from relightjax import relight as rl
+
+    raw = getattr(rl._relight, "__wrapped__", None)
+    if raw is None or r.surf.index is None:
+        return {"skipped": "no shadow index or relight._relight is not a jax.jit function"}
+
+    def traced_with(flag, fn):
+        def g(*a):
+            old = accel.RESORT
+            accel.RESORT = flag
+            try:
+                return fn(*a)
+            finally:
+                accel.RESORT = old
+        return jax.jit(g)
+
+    L = lights["sun_moved"]
+    dj = jnp.asarray(d, jnp.float32)
+    fns = {}
+    for name, flag in (("tiles", False), ("light_space", True)):
+        fns[f"frame_{name}"] = (traced_with(flag, lambda r_, L_: raw(r_, L_, False)), (r, L))
+        fns[f"shadow_{name}"] = (traced_with(flag, lambda s_, d_, g_: sun_term(s_, d_, g_)), (r.surf, dj, r.geom))
+    ref_img, ref_sh = np.asarray(r(L)), np.asarray(_sun(r.surf, dj, r.geom))
+    out = {"equal_to_default": {k: bool(np.array_equal(np.asarray(f(*a)), ref_img if k.startswith("frame") else ref_sh))
+                                for k, (f, a) in fns.items()}}
+    med = {k: [] for k in fns}
+    mins = {k: [] for k in fns}
+    for _ in range(rounds):
+        for k, (f, a) in fns.items():
+            t = time_calls(lambda f=f, a=a: f(*a), frames)
+            med[k].append(t["median_ms"])
+            mins[k].append(t["min_ms"])
+    for k in fns:
+        out[k] = {"median_ms": float(np.median(med[k])), "min_ms": float(np.min(mins[k])), "round_medians_ms": med[k]}
+    for part in ("frame", "shadow"):
+        out[f"{part}_light_space_over_tiles"] = out[f"{part}_light_space"]["median_ms"] / out[f"{part}_tiles"]["median_ms"]
+    return out
+
+
 # ------------------------------------------------------------------------------ (ii) Embree
 def embree_peer(r, d, valid, occ_ours, frames):
     import trimesh
@@ -182,11 +228,14 @@ def numpy_peer(r, d, valid, occ_ours, frames):
 # ------------------------------------------------------------------------------- (iv) Mitsuba
 def look_at_camera(cam):
     """The Mitsuba look-at camera equal to an OpenCV :class:`~relightjax.camera.Camera`, or
-    ``None`` when there is none (distortion, skew or non-square pixels)."""
+    ``None`` when there is none (distortion, skew or pixels non-square by more than 0.1 %). A
+    resized camera (``Camera.resized``: each focal length scaled by its own axis' ratio, e.g.
+    1154/640 against 866/480) has pixels square to ~0.06 %: the look-at camera takes ``fx``, at
+    most ~0.3 px off at a 1 MP image's edge (a timing peer; its visibility agreement is reported)."""
     from relightjax.reference.mitsuba import LookAtCamera
 
     K = cam.K
-    if cam.has_distortion or abs(K[0, 1]) > 1e-9 or abs(K[0, 0] - K[1, 1]) > 1e-6 * K[0, 0]:
+    if cam.has_distortion or abs(K[0, 1]) > 1e-9 or abs(K[0, 0] - K[1, 1]) > 1e-3 * K[0, 0]:
         return None
     W, H = cam.width, cam.height
     fov = math.degrees(2 * math.atan(W / (2 * K[0, 0])))
@@ -194,7 +243,7 @@ def look_at_camera(cam):
     lc = LookAtCamera(origin=tuple(c), target=tuple(c + cam.R[2]), up=tuple(-cam.R[1]), fov_deg=fov,
                       width=W, height=H,
                       principal_offset=((W / 2 - 0.5 - K[0, 2]) / W, (H / 2 - 0.5 - K[1, 2]) / H))
-    assert np.allclose(lc.K(), K, atol=1e-6 * K[0, 0]), (lc.K(), K)
+    assert np.allclose(lc.K(), K, atol=1e-3 * K[0, 0]), (lc.K(), K)
     assert np.allclose(lc.world_to_camera()[:3, :3], cam.R, atol=1e-9), (lc.world_to_camera(), cam.R)
     return lc
 
@@ -367,6 +416,14 @@ def run_peers(args) -> dict:
         pj = out["ours_plain_jit"]
         log(f"ours through jax.jit: frame {pj['sun_moved']['median_ms']:.2f} ms, "
             f"intensity-only {pj['intensity_only']['median_ms']:.2f} ms")
+    if args.light_packets:
+        out["ours_light_packets"] = ours_light_packets(r, lights, d, args.frames)
+        lp = out["ours_light_packets"]
+        if "skipped" not in lp:
+            log(f"ours, light-space packets against tiles (same run, alternated): frame "
+                f"{lp['frame_light_space']['median_ms']:.2f} vs {lp['frame_tiles']['median_ms']:.2f} ms, shadow test "
+                f"{lp['shadow_light_space']['median_ms']:.2f} vs {lp['shadow_tiles']['median_ms']:.2f} ms; "
+                f"equal: {lp['equal_to_default']}")
     out["embree"] = embree_peer(r, d, valid, occ, args.frames)
     log(f"embree: {out['embree']['intersects_any']['median_ms']:.2f} ms")
     out["numpy"] = numpy_peer(r, d, valid, occ, args.frames)
@@ -470,6 +527,8 @@ def main(argv=None) -> int:
                     help="sun samples of the bake (default 1: the timed frames do not depend on it)")
     ap.add_argument("--no-mitsuba", action="store_true")
     ap.add_argument("--no-plain-jit", action="store_true", help="skip the jax.jit variant of our frame")
+    ap.add_argument("--light-packets", action="store_true",
+                    help="also time our frame and shadow test with packets re-formed in light space per frame")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
     out = run_peers(args)

@@ -12,7 +12,11 @@ triangles near the ray`` with two static groupings and one per-frame cull:
   runs of consecutive samples), padded with invalid samples; with :data:`SPLIT_LEVELS` > 0 each
   tile is bisected that many times along its samples' largest 3D extent (a tile across a depth
   discontinuity becomes a near and a far packet; off by default: ``benchmarks/packets.py``
-  measured 0.49-1.02x the time at 102k triangles under load, not a clear win).
+  measured 0.49-1.02x the time at 102k triangles under load, not a clear win). Packets formed
+  in light space instead (:mod:`relightjax.lightspace`: cached for one sun, :data:`LIGHT_DIR`,
+  or re-sorted per frame, :data:`RESORT`) are off too: the per-frame sort costs more than the
+  whole test, an order cached for another sun saves nothing 20 degrees away
+  (``docs/performance.md``).
 - *Per frame*, for a direction ``d``: every block's box in light space (the plane normal to
   ``d``) and its highest corner along ``d``, every packet's light-space box and lowest point
   along ``d`` over its *active* samples (valid and facing the light: samples facing away get
@@ -28,7 +32,8 @@ exactly antisymmetric edge functions, the same plane test), so results match
 conservative (boxes widened by :data:`BOX_SLACK`). Memory is bounded by the packet batch: no
 per-frame allocation grows with ``points x triangles``.
 
-Size (~460 lines): one index and its two kernels over one packet layout; the layout constants
+Size (~500 lines; the light-space packet forms live in :mod:`relightjax.lightspace`): one index
+and its two kernels over one packet layout; the layout constants
 (:data:`TB`, :data:`SB`, :data:`PT`, :data:`SPLIT_LEVELS`) are module globals that the build
 reads and tests/benchmarks patch (``monkeypatch.setattr(accel, "SPLIT_LEVELS", 2)``), so a
 build/query split would need them passed through explicitly or patched in two places.
@@ -43,6 +48,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import Geometry
+from .lightspace import light_order, relayout
 from .shadow import cone_hit, directional_hit, orthonormal_basis
 
 TB = 16  # triangles per block
@@ -53,6 +59,10 @@ K1 = 16  # candidate superblocks flattened per chunk
 BOX_SLACK = 1e-5  # internal units (bounding radius 1): the culls stay conservative under rounding
 MIN_TRIANGLES = 256  # below this the fused brute-force pass is faster (benchmarks/peers.py)
 SPLIT_LEVELS = 0  # image packets: each tile bisected this many times along its largest 3D extent
+IMAGE_PACKETS = "tiles"  # image packets: "tiles" (PT x PT screen tiles) or "morton" (3D Morton, as scattered)
+LIGHT_DIR = None  # a unit direction: image packets in light-space Morton order toward it (lightspace.py)
+EARLY_EXIT = False  # a packet's block loops stop once all its active samples are occluded
+RESORT = False  # sun queries re-form the packets in light space per frame (lightspace.relayout; measured slower)
 
 
 class ShadowIndex(eqx.Module):
@@ -151,13 +161,27 @@ def _spheres(pts: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.concatenate([c.T, r[None]]).astype(np.float32)
 
 
-def _packet_order(N: int, shape: tuple[int, int] | None, pos: np.ndarray | None = None, nrm: np.ndarray | None = None):
+def _packet_order(N: int, shape: tuple[int, int] | None, pos: np.ndarray | None = None, nrm: np.ndarray | None = None,
+                  valid: np.ndarray | None = None):
     """Packet slot order: ``(order (NP*P,), P)`` with -1 for padding slots. Samples that are not
     an image (``pos (3, N)``, ``nrm (3, N)``: scattered points such as the transport's patch
     sub-samples) go into packets in Morton order of position, grouped by the octant of their
     normal, so a packet is a compact patch of surface facing one way (in input order a packet
     of random points spans the scene and tests every block)."""
-    if shape is not None and shape[0] * shape[1] == N and shape[0] > 0 and shape[1] > 0:
+    if LIGHT_DIR is not None and pos is not None and nrm is not None:
+        return light_order(pos, nrm, valid, np.asarray(LIGHT_DIR, np.float64), PT * PT), PT * PT
+    image = shape is not None and shape[0] * shape[1] == N and shape[0] > 0 and shape[1] > 0
+    if image and IMAGE_PACKETS == "morton" and pos is not None:
+        P = PT * PT
+        ok = np.ones(N, bool) if valid is None else np.asarray(valid, bool)
+        idx = np.nonzero(ok)[0]
+        p = pos[:, idx]
+        lo, hi = p.min(1, keepdims=True), p.max(1, keepdims=True)
+        code = _morton3(((p - lo) / np.maximum(hi - lo, 1e-30)).T)
+        octant = (nrm[0, idx] > 0) * 4 + (nrm[1, idx] > 0) * 2 + (nrm[2, idx] > 0) if nrm is not None else 0
+        idx = np.concatenate([idx[np.lexsort((code, octant))], np.nonzero(~ok)[0]])
+        return np.concatenate([idx, np.full((-N) % P, -1)]), P
+    if image:
         H, W = shape
         Hp, Wp = -(-H // PT) * PT, -(-W // PT) * PT
         grid = np.full((Hp, Wp), -1, np.int64)
@@ -201,7 +225,7 @@ def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull
     """
     bv, bn, bw, bid, bcull, bsph, ssph = _blocks(geom, cull_closed)
     N = surf.size
-    order, P = _packet_order(N, shape, np.asarray(surf.position), np.asarray(surf.normal))
+    order, P = _packet_order(N, shape, np.asarray(surf.position), np.asarray(surf.normal), np.asarray(surf.valid))
     real = order >= 0
     safe = np.where(real, order, 0)
     pos = np.asarray(surf.position)[:, safe]
@@ -249,7 +273,8 @@ def _materialise(ok, tree):
 
 
 def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"], *, skip_away: bool = True,
-                                 height_cull: bool = True, closed_cull: bool = True) -> Bool[Array, " N"]:
+                                 height_cull: bool = True, closed_cull: bool = True,
+                                 resort: bool | None = None, early_exit: bool | None = None) -> Bool[Array, " N"]:
     """:func:`~relightjax.shadow.occluded_directional_soa` of the indexed samples toward unit
     ``direction`` (internal frame), in the samples' original order. Samples facing away from
     ``direction`` (``n.d <= 0``) and invalid ones are reported unoccluded: callers multiply by
@@ -258,7 +283,9 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
     The keyword switches (static) turn single culls off, for measuring what each saves
     (``benchmarks/skips.py``): ``skip_away`` (samples facing away test nothing; off, they are
     tested like the others), ``height_cull`` (a block must reach above the packet's lowest
-    sample), ``closed_cull`` (closed parts keep only light-facing triangles).
+    sample), ``closed_cull`` (closed parts keep only light-facing triangles); ``resort`` (None:
+    :data:`RESORT`) re-forms the packets in light space first (:func:`~relightjax.lightspace.relayout`);
+    ``early_exit`` (None: :data:`EARLY_EXIT`) stops a packet once all its active samples are occluded.
     """
     d = direction
     e1, e2 = orthonormal_basis(d)
@@ -294,13 +321,16 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
     # per-block coefficient table (NB, 10, TB) for one gather per candidate block
     coef = jnp.stack([X[0], Y[0], X[1], Y[1], X[2], Y[2], nx, ny, nz, w], axis=1)
 
-    P3 = index.ppos
+    P3, pnrm, pown, pvalid, inv = index.ppos, index.pnrm, index.pown, index.pvalid, index.inv
+    early = EARLY_EXIT if early_exit is None else early_exit
+    if RESORT if resort is None else resort:
+        P3, pnrm, pown, pvalid, inv = relayout(P3, pnrm, pown, pvalid, inv, d)
     qx = P3[0] * e1[0] + P3[1] * e1[1] + P3[2] * e1[2]  # (NP, P)
     qy = P3[0] * e2[0] + P3[1] * e2[1] + P3[2] * e2[2]
     h = P3[0] * d[0] + P3[1] * d[1] + P3[2] * d[2]
-    act = index.pvalid
+    act = pvalid
     if skip_away:
-        act = act & (index.pnrm[0] * d[0] + index.pnrm[1] * d[1] + index.pnrm[2] * d[2] > 0)
+        act = act & (pnrm[0] * d[0] + pnrm[1] * d[1] + pnrm[2] * d[2] > 0)
     if not height_cull:
         bh = jnp.where(jnp.isfinite(bh), jnp.inf, bh)
         sh = jnp.where(jnp.isfinite(sh), jnp.inf, sh)
@@ -325,7 +355,7 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
     bbox = jnp.stack([bx0, -bx1, by0, -by1, -bh])  # (5, NB): a block passes if all <= the packet's
 
     def one(p):
-        qx_, qy_, act_, own = qx[p], qy[p], act[p], index.pown[p]
+        qx_, qy_, act_, own = qx[p], qy[p], act[p], pown[p]
         px, py, pz = P3[0, p], P3[1, p], P3[2, p]
         lim = jnp.stack([x1s[p], -x0s[p], y1s[p], -y0s[p], -hms[p]])
         sidx = jnp.nonzero(msb_all[p], size=NSp, fill_value=0)[0]
@@ -347,13 +377,23 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
             blocks = (ids[:, None] * SB + jnp.arange(SB)[None, :]).reshape(-1)  # (K1*SB,)
             mb = jnp.all(bbox[:, blocks] <= lim[:, None], 0) & jnp.repeat(ok, SB)
             bl = blocks[jnp.nonzero(mb, size=K1 * SB, fill_value=0)[0]]
-            return jax.lax.fori_loop(0, jnp.sum(mb), lambda m, o: dense(bl[m], o), occ)
+            if not early:
+                return jax.lax.fori_loop(0, jnp.sum(mb), lambda m, o: dense(bl[m], o), occ)
+            n = jnp.sum(mb)
+            return jax.lax.while_loop(lambda c: (c[0] < n) & ~jnp.all(c[1] | ~act_),
+                                      lambda c: (c[0] + 1, dense(bl[c[0]], c[1])), (jnp.int32(0), occ))[1]
 
-        occ = jax.lax.fori_loop(0, (nsb + K1 - 1) // K1, chunk, jnp.zeros(qx_.shape, bool))
+        nchunks = (nsb + K1 - 1) // K1
+        occ0 = jnp.zeros(qx_.shape, bool)
+        if not early:
+            occ = jax.lax.fori_loop(0, nchunks, chunk, occ0)
+        else:  # a packet whose active samples are all occluded stops (the answer cannot change)
+            occ = jax.lax.while_loop(lambda c: (c[0] < nchunks) & ~jnp.all(c[1] | ~act_),
+                                     lambda c: (c[0] + 1, chunk(c[0], c[1])), (jnp.int32(0), occ0))[1]
         return occ & act_
 
     occ_sorted = jax.lax.map(one, order, batch_size=PACKET_BATCH)  # (NP, P) in `order`
-    return _unsort(occ_sorted, order, index.inv)
+    return _unsort(occ_sorted, order, inv)
 
 
 def _unsort(rows_sorted, order, inv):

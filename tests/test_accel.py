@@ -273,3 +273,47 @@ def test_bisected_tile_packets_equal_brute_force_bit_for_bit(clutter, monkeypatc
         np.testing.assert_array_equal(np.asarray(_sun(idx_surf, d, geom)), np.asarray(_sun(surf, d, geom)))
     L = jnp.asarray(geom.to_internal(np.array([2.0, -1.0, 0.4])))
     np.testing.assert_array_equal(np.asarray(_point(idx_surf, L, geom)), np.asarray(_point(surf, L, geom)))
+
+
+@pytest.mark.parametrize("elevation", [3.0, 40.0])
+def test_light_space_packets_equal_brute_force_bit_for_bit(clutter, monkeypatch, elevation):
+    """Packets formed in light space (relightjax.lightspace): cached for the sun at build time
+    (accel.LIGHT_DIR) and re-formed per frame inside the query (resort=True) only regroup the
+    samples: the same bits as brute force (so does the query that stops a packet once all its
+    samples are occluded, accel.EARLY_EXIT); and they are what they claim, light-space compact:
+    their light-space boxes cover less area in all than the screen tiles' do."""
+    import functools
+
+    from relightjax import accel
+    from relightjax.shadow import occluded_directional_soa, orthonormal_basis
+
+    geom, gb, surf = clutter
+    e, a = np.radians(elevation), np.radians(135.0)
+    d = jnp.asarray(unit([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)]))
+    tiles = surf.with_index(geom, gb.shape, force=True)
+    monkeypatch.setattr(accel, "LIGHT_DIR", np.asarray(d))
+    cached = surf.with_index(geom, gb.shape, force=True)
+    monkeypatch.setattr(accel, "LIGHT_DIR", None)
+    active = np.asarray(surf.valid) & (np.asarray(d) @ np.asarray(surf.normal) > 0)
+    brute = np.asarray(jax.jit(occluded_directional_soa)(surf.position, d, geom, surf.tri, jnp.asarray(active)))
+    resort = jax.jit(functools.partial(occluded_directional_indexed, resort=True))
+    early = jax.jit(functools.partial(occluded_directional_indexed, early_exit=True))  # accel.EARLY_EXIT
+    for name, occ in (("cached", _occ(cached.index, d)), ("per frame", resort(tiles.index, d)),
+                      ("tiles, early exit", early(tiles.index, d))):
+        occ = np.asarray(occ)
+        assert occ[active].sum() > 20 and not occ[~active].any(), name
+        np.testing.assert_array_equal(occ[active], brute[active], err_msg=name)
+    np.testing.assert_array_equal(np.asarray(_sun(cached, d, geom)), np.asarray(_sun(surf, d, geom)))
+
+    e1, e2 = (np.asarray(u) for u in orthonormal_basis(d))
+
+    def box_area(index):
+        p = np.asarray(index.ppos)
+        act = np.asarray(index.pvalid) & (np.einsum("knp,k->np", np.asarray(index.pnrm), np.asarray(d)) > 0)
+        q = [np.einsum("knp,k->np", p, u) for u in (e1, e2)]
+        ext = [np.where(act, c, -np.inf).max(1) - np.where(act, c, np.inf).min(1) for c in q]
+        return float(np.sum(np.where(act.any(1), ext[0] * ext[1], 0.0)))
+
+    ratio = box_area(cached.index) / box_area(tiles.index)
+    print(f"light-space / screen-tile box area at {elevation} deg: {ratio:.3f}")
+    assert ratio < (0.8 if elevation < 10 else 1.0)
