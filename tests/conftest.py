@@ -61,7 +61,10 @@ def pytest_addoption(parser):
 # pytest-xdist hands out whole files in collection order, so a long file collected late (the
 # alphabet puts test_runtime_vs_error near the end) kept one worker busy while the other idled.
 # Longest-first keeps the two workers' totals within about one short file of each other.
-LONG_FILES_FIRST = ()
+LONG_FILES_FIRST = ("test_light_fit_mitsuba.py", "test_accuracy.py", "test_estimate.py", "test_runtime_vs_error.py",
+                    "test_calibrate.py", "test_presets.py", "test_notebooks.py", "test_footprint.py", "test_relight.py",
+                    "test_memory.py", "test_runner_reference.py", "test_runner_cvf.py", "test_runner_figs.py",
+                    "test_runner_relight.py")
 
 
 def _order_longest_first(items):
