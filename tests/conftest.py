@@ -58,13 +58,20 @@ def pytest_addoption(parser):
 
 
 # The longest test files first (measured, -n 2 --dist loadfile; docs/performance.md "Test suite"):
-# pytest-xdist hands out whole files in collection order, so a long file collected late (the
-# alphabet puts test_runtime_vs_error near the end) kept one worker busy while the other idled.
+# pytest-xdist hands out whole files in collection order (with the reorder by test count off,
+# pytest_configure), so a long file handed out late kept one worker busy while the other idled.
 # Longest-first keeps the two workers' totals within about one short file of each other.
 LONG_FILES_FIRST = ("test_light_fit_mitsuba.py", "test_accuracy.py", "test_estimate.py", "test_runtime_vs_error.py",
                     "test_calibrate.py", "test_presets.py", "test_notebooks.py", "test_footprint.py", "test_relight.py",
                     "test_memory.py", "test_runner_reference.py", "test_runner_cvf.py", "test_runner_figs.py",
                     "test_runner_relight.py")
+
+
+def pytest_configure(config):
+    # pytest-xdist (>= 3.6) would reorder the files by their number of tests, which put the long
+    # files with few tests (test_accuracy, test_light_fit_mitsuba) last: keep the order above
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
 
 
 def _order_longest_first(items):
