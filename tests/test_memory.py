@@ -2,8 +2,8 @@
 
 Each case runs ``benchmarks/stress_memory.py`` in a fresh process (so the peak resident set
 size is the case's own) and checks the relit frames are finite. In CI: the memory
-peak of an 8 MP run of the bundled scene must stay under 0.5 GiB per megapixel (12 GiB at
-24 MP), and a 41k-triangle mesh runs through the shadow index. With ``--run-slow`` the
+peak of the bundled scene must grow by less than 0.5 GiB per megapixel from 1 MP to 4 MP (12 GiB
+at 24 MP), and a 41k-triangle mesh runs through the shadow index. With ``--run-slow`` the
 real thing: a 24 MP relight and a 983k-triangle mesh, each below 20 GiB.
 """
 
@@ -32,14 +32,18 @@ def check_frames(res, cases):
         assert 0.01 < res[f"{c}_mean"] < 10, res[f"{c}_mean"]
 
 
-def test_8_megapixels_stay_under_half_a_gib_per_megapixel():
-    # one run big enough for the image's arrays to dominate the peak (at 1 MP compilation and the
-    # imports set it). Measured here: 24 MP peaked at 5.4 GiB (0.22 GiB per MP); 0.5 GiB per MP keeps 24 MP at
-    # 12 GiB, inside the 24 GiB machine with room to spare.
-    r = run("--case", "24mp", "--mp", "8")
-    assert r["megapixels"] > 7.8
-    check_frames(r, ("sun_moved", "intensity_only"))
-    assert r["peak_rss_gib"] < 0.5 * r["megapixels"], r["peak_rss_gib"]
+def test_memory_grows_under_half_a_gib_per_megapixel():
+    # the peak's growth per megapixel between a 1 MP and a 4 MP run (at 1 MP compilation and the
+    # imports set most of the peak, so the difference is the image's arrays). Measured here: 24 MP
+    # peaked at 5.4 GiB (0.22 GiB per MP), 8 MP at 2.9 GiB in the -n 2 suite (2026-12-18, load
+    # 12): that one run was nearly the whole suite's 3 GiB budget. 0.5 GiB per MP keeps 24 MP at
+    # 12 GiB, inside the 24 GiB machine with room to spare; the 24 MP run itself is --run-slow.
+    small, big = run("--case", "24mp", "--mp", "1"), run("--case", "24mp", "--mp", "4")
+    assert small["megapixels"] > 0.95 and big["megapixels"] > 3.9
+    for r in (small, big):
+        check_frames(r, ("sun_moved", "intensity_only"))
+    slope = (big["peak_rss_gib"] - small["peak_rss_gib"]) / (big["megapixels"] - small["megapixels"])
+    assert slope < 0.5, (small["peak_rss_gib"], big["peak_rss_gib"], slope)
 
 
 def test_a_large_mesh_runs_through_the_shadow_index():
