@@ -6,7 +6,9 @@ at ``--scale-mp`` MP: the G-buffer samples indexed with screen tiles of ``PT x P
 (``relightjax.accel.SPLIT_LEVELS``: 2^L packets of PT^2 / 2^L samples per tile, so a tile across a
 depth discontinuity becomes a near and a far packet), for each ``PT:L`` of ``--variants``, and
 the sun-moved shadow test (``irradiance.sun_term``, jitted) timed for each (median and min of
-``--frames`` calls), alternating the variants ``--rounds`` times so load changes hit all of them; every variant's result is checked
+``--frames`` calls), alternating the variants ``--rounds`` times so load changes hit all of them (a suffix ``+wl`` / ``+batch``:
+the same packets through the flat (packet, block) work list, ``accel.WORKLIST``, the sun default,
+``relightjax/worklist.py``, or through the batched packets); every variant's result is checked
 equal (bit for bit) to the first's (16:0, today's default before this benchmark: the tests check
 the index against brute force). 8:0 (8x8 tiles, 64 samples) is the control for 16:2 (64-sample
 packets cut by geometry instead of by screen position). Also the per-frame light-space sort the issue proposes as the alternative:
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -92,16 +95,21 @@ def pair_tests(index, d) -> dict:
             "triangle_culled_tests_per_active_sample": tris * P / max(nact, 1)}
 
 
-def switched_sun_term(flag: str):
-    """``sun_term`` traced with the accel switch ``flag`` on (``RESORT``, ``EARLY_EXIT``), to be
-    jitted on its own: traced once, at its first call, which happens inside the switch."""
+def switched_sun_term(flag: str, value: bool = True):
+    """``sun_term`` traced with the accel switch ``flag`` set to ``value`` (``RESORT``,
+    ``EARLY_EXIT``, ``WORKLIST``; ``EARLY_EXIT`` also turns ``WORKLIST`` off, which ignores it), to
+    be jitted on its own: traced once, at its first call, which happens inside the switch."""
+    flags = {flag: value, **({"WORKLIST": False} if flag == "EARLY_EXIT" else {})}
+
     def f(surf, d, geom):
-        old = getattr(accel, flag)
-        setattr(accel, flag, True)
+        old = {k: getattr(accel, k) for k in flags}
+        for k, v in flags.items():
+            setattr(accel, k, v)
         try:
             return sun_term(surf, d, geom)
         finally:
-            setattr(accel, flag, old)
+            for k, v in old.items():
+                setattr(accel, k, v)
     return f
 
 
@@ -121,7 +129,7 @@ def configure(name: str, d_frame, d_base) -> None:
     ``light`` (light-space Morton toward the frame's own sun: what a per-frame re-sort would
     give, without the sort's cost), ``light0`` (toward the scene's original sun: an order cached
     for another direction, here the moved sun's 20 degrees off)."""
-    name = name.removesuffix("+exit")
+    name = name.removesuffix("+exit").removesuffix("+wl").removesuffix("+batch")
     name, _, pt = name.partition("@")
     accel.PT, accel.SPLIT_LEVELS, accel.IMAGE_PACKETS, accel.LIGHT_DIR = int(pt or 16), 0, "tiles", None
     if name == "morton":
@@ -148,7 +156,9 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--variants", default="16:0,morton,light,light0,16:2,8:0",
-                    help="PT:LEVELS, morton, light, light0, comma-separated (first: reference)")
+                    help="PT:LEVELS, morton, light, light0, comma-separated (first: reference); a suffix "
+                         "+exit (accel.EARLY_EXIT), +wl / +batch (accel.WORKLIST on / off: the flat pair list, "
+                         "the default for suns, or the batched packets) switches the query")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     ns, sub = (int(x) for x in args.synthetic.split("x"))
@@ -159,7 +169,10 @@ def main(argv=None) -> int:
     d0 = scene.lighting.sun_direction[0]
     sj = jax.jit(sun_term)
     fns = {L: jax.jit(switched_sun_term("RESORT")) if L.startswith("resort")
-           else jax.jit(switched_sun_term("EARLY_EXIT")) if L.endswith("+exit") else sj for L in args.variants.split(",")}
+           else jax.jit(switched_sun_term("EARLY_EXIT")) if L.endswith("+exit")
+           else jax.jit(switched_sun_term("WORKLIST")) if L.endswith("+wl")
+           else jax.jit(switched_sun_term("WORKLIST", False)) if L.endswith("+batch") else sj
+           for L in args.variants.split(",")}
     surfs, ref, work = {}, None, {}
     levels = args.variants.split(",")
     old = accel.PT, accel.SPLIT_LEVELS, accel.IMAGE_PACKETS, accel.LIGHT_DIR
@@ -176,9 +189,12 @@ def main(argv=None) -> int:
         accel.PT, accel.SPLIT_LEVELS, accel.IMAGE_PACKETS, accel.LIGHT_DIR = old
     times = {L: [] for L in levels}
     mins = {L: [] for L in levels}
+    cpus = {L: [] for L in levels}  # process CPU time a call (both cores; steadier than wall time under load)
     for _ in range(args.rounds):
         for L in levels:
+            c0 = time.process_time()
             t = time_calls(lambda f=fns[L], s=surfs[L]: f(s, d, geom), args.frames)
+            cpus[L].append((time.process_time() - c0) * 1e3 / (args.frames + 1))  # + time_calls' warm-up call
             times[L].append(t["median_ms"])
             mins[L].append(t["min_ms"])
     out = {"machine": machine_info(), "scene": scene.path, "triangles": int(geom.num_triangles),
@@ -190,10 +206,12 @@ def main(argv=None) -> int:
                               "over_first": float(np.median(times[L]) / t0),
                               "min_ms": float(np.min(mins[L])),
                               "min_over_first": float(np.min(mins[L]) / m0),
-                              "medians_ms": [float(x) for x in times[L]], **work[L]}
+                              "medians_ms": [float(x) for x in times[L]],
+                              "cpu_ms_per_call": [float(x) for x in cpus[L]], **work[L]}
         log(f"  {L} ({P} samples a packet): median {np.median(times[L]):.1f} ms "
             f"({np.median(times[L]) / t0:.2f}x {levels[0]}), min {np.min(mins[L]):.1f} ms "
-            f"({np.min(mins[L]) / m0:.2f}x); {work[L]['tests_per_active_sample']:.0f} tests per active sample")
+            f"({np.min(mins[L]) / m0:.2f}x), CPU {np.median(cpus[L]):.1f} ms a call "
+            f"({np.median(cpus[L]) / np.median(cpus[levels[0]]):.2f}x); {work[L]['tests_per_active_sample']:.0f} tests per active sample")
     key = jnp.asarray(np.random.default_rng(0).integers(0, 2**30, surfs[levels[0]].size).astype(np.int32))
     srt = jax.jit(jnp.argsort)
     out["argsort_ms"] = time_calls(lambda: srt(key), args.frames)["median_ms"]

@@ -50,6 +50,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .geometry import Geometry
 from .lightspace import light_order, relayout
 from .shadow import cone_hit, directional_hit, orthonormal_basis
+from .worklist import occluded_pairs
 
 TB = 16  # triangles per block
 SB = 16  # blocks per superblock
@@ -63,6 +64,7 @@ IMAGE_PACKETS = "tiles"  # image packets: "tiles" (PT x PT screen tiles) or "mor
 LIGHT_DIR = None  # a unit direction: image packets in light-space Morton order toward it (lightspace.py)
 EARLY_EXIT = False  # a packet's block loops stop once all its active samples are occluded
 RESORT = False  # sun queries re-form the packets in light space per frame (lightspace.relayout; measured slower)
+WORKLIST = True  # sun queries test a flat (packet, block) work list in fixed chunks (worklist.py; measured 0.56-0.71x the time)
 
 
 class ShadowIndex(eqx.Module):
@@ -274,7 +276,8 @@ def _materialise(ok, tree):
 
 def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"], *, skip_away: bool = True,
                                  height_cull: bool = True, closed_cull: bool = True,
-                                 resort: bool | None = None, early_exit: bool | None = None) -> Bool[Array, " N"]:
+                                 resort: bool | None = None, early_exit: bool | None = None,
+                                 worklist: bool | None = None) -> Bool[Array, " N"]:
     """:func:`~relightjax.shadow.occluded_directional_soa` of the indexed samples toward unit
     ``direction`` (internal frame), in the samples' original order. Samples facing away from
     ``direction`` (``n.d <= 0``) and invalid ones are reported unoccluded: callers multiply by
@@ -285,7 +288,9 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
     tested like the others), ``height_cull`` (a block must reach above the packet's lowest
     sample), ``closed_cull`` (closed parts keep only light-facing triangles); ``resort`` (None:
     :data:`RESORT`) re-forms the packets in light space first (:func:`~relightjax.lightspace.relayout`);
-    ``early_exit`` (None: :data:`EARLY_EXIT`) stops a packet once all its active samples are occluded.
+    ``early_exit`` (None: :data:`EARLY_EXIT`) stops a packet once all its active samples are occluded;
+    ``worklist`` (None: :data:`WORKLIST`) tests the candidate pairs as one flat list
+    (:func:`~relightjax.worklist.occluded_pairs`; ``early_exit`` is then ignored).
     """
     d = direction
     e1, e2 = orthonormal_basis(d)
@@ -353,6 +358,10 @@ def occluded_directional_indexed(index: ShadowIndex, direction: Float[Array, "3"
 
     NSp = -(-NS // K1) * K1
     bbox = jnp.stack([bx0, -bx1, by0, -by1, -bh])  # (5, NB): a block passes if all <= the packet's
+    if WORKLIST if worklist is None else worklist:
+        lims = jnp.stack([x1s, -x0s, y1s, -y0s, -hms])  # (5, NP)
+        occ = occluded_pairs(msb_all, bbox, lims, coef, tid, qx, qy, P3, pown, act)
+        return occ.reshape(-1)[inv]
 
     def one(p):
         qx_, qy_, act_, own = qx[p], qy[p], act[p], pown[p]

@@ -297,7 +297,7 @@ def test_light_space_packets_equal_brute_force_bit_for_bit(clutter, monkeypatch,
     active = np.asarray(surf.valid) & (np.asarray(d) @ np.asarray(surf.normal) > 0)
     brute = np.asarray(jax.jit(occluded_directional_soa)(surf.position, d, geom, surf.tri, jnp.asarray(active)))
     resort = jax.jit(functools.partial(occluded_directional_indexed, resort=True))
-    early = jax.jit(functools.partial(occluded_directional_indexed, early_exit=True))  # accel.EARLY_EXIT
+    early = jax.jit(functools.partial(occluded_directional_indexed, early_exit=True, worklist=False))  # EARLY_EXIT
     for name, occ in (("cached", _occ(cached.index, d)), ("per frame", resort(tiles.index, d)),
                       ("tiles, early exit", early(tiles.index, d))):
         occ = np.asarray(occ)
@@ -317,3 +317,39 @@ def test_light_space_packets_equal_brute_force_bit_for_bit(clutter, monkeypatch,
     ratio = box_area(cached.index) / box_area(tiles.index)
     print(f"light-space / screen-tile box area at {elevation} deg: {ratio:.3f}")
     assert ratio < (0.8 if elevation < 10 else 1.0)
+
+
+@pytest.mark.parametrize("elevation", [3.0, 40.0])
+def test_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monkeypatch, elevation):
+    """The flat (packet, block) work list (accel.WORKLIST, the sun default, relightjax/worklist.py)
+    tests the same candidate pairs as the batched packets (worklist=False): the same bits as brute
+    force and as the batched path, also when the scene's candidate (packet, superblock) pairs overflow the segment
+    capacity many times over (they are then taken in more segments, never dropped)."""
+    import functools
+
+    from relightjax import accel, worklist
+    from relightjax.shadow import occluded_directional_soa
+
+    geom, gb, surf = clutter
+    e, a = np.radians(elevation), np.radians(135.0)
+    d = jnp.asarray(unit([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)]))
+    tiles = surf.with_index(geom, gb.shape, force=True)
+    active = np.asarray(surf.valid) & (np.asarray(d) @ np.asarray(surf.normal) > 0)
+    brute = np.asarray(jax.jit(occluded_directional_soa)(surf.position, d, geom, surf.tri, jnp.asarray(active)))
+    batched = np.asarray(jax.jit(functools.partial(occluded_directional_indexed, worklist=False))(tiles.index, d))
+    np.testing.assert_array_equal(batched[active], brute[active])
+    assert brute[active].sum() > 20
+    # every packet holding an occluded sample has at least one candidate (packet, superblock)
+    # pair: more such packets than the capacity means the list overflows it
+    P = tiles.index.pvalid.shape[1]
+    shadowed_packets = np.unique(np.asarray(tiles.index.inv)[active & brute] // P).size
+    for cap, chunk in ((None, None), (3, 5)):
+        if cap is not None:
+            assert shadowed_packets > 4 * cap, (shadowed_packets, cap)
+            monkeypatch.setattr(worklist, "CAP", cap)
+            monkeypatch.setattr(worklist, "CHUNK", chunk)
+        occ = np.asarray(jax.jit(functools.partial(occluded_directional_indexed, worklist=True))(tiles.index, d))
+        assert not occ[~active].any()
+        np.testing.assert_array_equal(occ, batched, err_msg=f"cap {cap}, chunk {chunk}")
+    assert accel.WORKLIST  # the default for suns: sun_term through the index is brute force's
+    np.testing.assert_array_equal(np.asarray(jax.jit(sun_term)(tiles, d, geom)), np.asarray(_sun(surf, d, geom)))
