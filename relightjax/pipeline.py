@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from . import transport
+from . import hostmem, transport
 from .bake import Bake, BakeOptions, bake, surface_from_gbuffer, with_indirect, with_sky
 from .errors import NumericalError, SceneError
 from .footprint import FrameFootprint
@@ -168,6 +168,7 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
     geom = geometry_of(scene)
     gb = rasterize(geom, scene.camera)
     surf = surface_from_gbuffer(gb, geom)  # once: with its shadow index on large meshes
+    hostmem.release()
     info: dict = {"mode": interreflection, "on": False}
     topts = transport_options if transport_options is not None else transport_options_of(scene)
     if interreflection == "off":
@@ -176,6 +177,7 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
         t0 = time.perf_counter()
         on = interreflection == "on"
         direct = bake(gb, geom, lo, options, surf=surf, camera=scene.camera)  # once (the sky is replaced)
+        hostmem.release()
         if not on:
             probe = dataclasses.replace(transport.PROBE, part_reflectance=topts.part_reflectance, seed=topts.seed)
             try:
@@ -188,12 +190,14 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
                 info["probe"] = {"indirect_share": est.indirect_share, "bounce_slope": est.bounce_slope,
                                  "seconds": time.perf_counter() - t0}
         if on:
+            hostmem.release()
             baked, est = _bake_indirect(scene, gb, geom, direct, lo, options, topts)
             info.update(baked.indirect.info)
         else:
             baked = direct
         info["on"] = bool(on)
         info["prepare_indirect_s"] = time.perf_counter() - t0
+    hostmem.release()
     r = Relighter.build(scene.photo, gb, geom, baked, clip_level=clip_level_of(scene),
                         photo_invalid=scene.photo_invalid, surf=surf, camera=scene.camera,
                         footprint=frame_footprint)

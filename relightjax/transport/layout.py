@@ -240,40 +240,55 @@ def _grid_filter(H, W, s, g_pix, P, Nn, part, depth, geom, fx, enabled: bool):
     return idx, w / w.sum(1, keepdims=True)
 
 
+_ROWS = 1 << 17  # pixels per chunk of the host-side interpolation (bounds its temporaries)
+
+
 def _interpolation(H, W, s, g_pix, valid, P, Nn, part, depth, geom, fx):
     """Bilinear weights of each pixel on the gather grid (4 taps), zero for a tap on another
     part, another plane or background; rows renormalised. Extra gather points (off the grid) are
-    used by the pixels that are themselves extra points."""
+    used by the pixels that are themselves extra points. Computed in chunks of pixel rows, so
+    the float64 temporaries stay a few MiB at any image size."""
     lookup = np.full(H * W, -1, np.int64)
     lookup[g_pix] = np.arange(len(g_pix))
-    v, u = np.divmod(np.arange(H * W), W)
-    gv0, gu0 = (v // s) * s, (u // s) * s
-    fv, fu = (v - gv0) / s, (u - gu0) / s
-    idx = np.zeros((H * W, 4), np.int64)
-    w = np.zeros((H * W, 4))
-    # a tap is on the pixel's surface when it is on its part, its normal agrees and it lies on
-    # its plane to within 1.5 grid steps of the pixel footprint (in internal units)
-    foot = depth / max(float(fx), 1e-9)  # world units per pixel
-    for j, (dv, du) in enumerate(((0, 0), (0, s), (s, 0), (s, s))):
-        cv, cu = gv0 + dv, gu0 + du
-        inside = (cv < H) & (cu < W)
-        c = np.where(inside, np.minimum(cv, H - 1) * W + np.minimum(cu, W - 1), 0)
-        k = np.where(inside, lookup[c], -1)
-        ok = (k >= 0)
-        ok &= part[c] == part
-        ok &= np.sum(Nn[c] * Nn, 1) > 0.9
-        dist = np.abs(np.sum(Nn * (P[c] - P), 1)) * geom.scale
-        ok &= dist <= 1.5 * s * foot + 1e-9
-        wy = fv if dv else 1 - fv
-        wx = fu if du else 1 - fu
-        w[:, j] = np.where(ok, wy * wx + 1e-6, 0.0)
-        idx[:, j] = np.where(ok, k, 0)
+    idx = np.zeros((H * W, 4), np.int32)
+    w = np.zeros((H * W, 4), np.float32)
+    for a in range(0, H * W, _ROWS):
+        b = min(H * W, a + _ROWS)
+        idx[a:b], w[a:b] = _interpolation_rows(a, b, W, H, s, lookup, P, Nn, part, depth, geom, fx)
     own = lookup >= 0  # a gather point's own pixel reads itself
     idx[own] = 0
     w[own] = 0
     idx[own, 0] = lookup[own]
     w[own, 0] = 1.0
     w[~valid.reshape(-1)] = 0
-    tot = w.sum(1, keepdims=True)
-    w = np.where(tot > 0, w / np.where(tot > 0, tot, 1), 0.0)
     return idx, w
+
+
+def _interpolation_rows(a, b, W, H, s, lookup, P, Nn, part, depth, geom, fx):
+    """:func:`_interpolation`'s taps and normalised weights for the flat pixels ``a:b``."""
+    n = np.arange(a, b)
+    v, u = np.divmod(n, W)
+    gv0, gu0 = (v // s) * s, (u // s) * s
+    fv, fu = (v - gv0) / s, (u - gu0) / s
+    idx = np.zeros((b - a, 4), np.int64)
+    w = np.zeros((b - a, 4))
+    # a tap is on the pixel's surface when it is on its part, its normal agrees and it lies on
+    # its plane to within 1.5 grid steps of the pixel footprint (in internal units)
+    foot = depth[a:b] / max(float(fx), 1e-9)  # world units per pixel
+    Pn, Nnn, pn = P[a:b], Nn[a:b], part[a:b]
+    for j, (dv, du) in enumerate(((0, 0), (0, s), (s, 0), (s, s))):
+        cv, cu = gv0 + dv, gu0 + du
+        inside = (cv < H) & (cu < W)
+        c = np.where(inside, np.minimum(cv, H - 1) * W + np.minimum(cu, W - 1), 0)
+        k = np.where(inside, lookup[c], -1)
+        ok = (k >= 0)
+        ok &= part[c] == pn
+        ok &= np.sum(Nn[c] * Nnn, 1) > 0.9
+        dist = np.abs(np.sum(Nnn * (P[c] - Pn), 1)) * geom.scale
+        ok &= dist <= 1.5 * s * foot + 1e-9
+        wy = fv if dv else 1 - fv
+        wx = fu if du else 1 - fu
+        w[:, j] = np.where(ok, wy * wx + 1e-6, 0.0)
+        idx[:, j] = np.where(ok, k, 0)
+    tot = w.sum(1, keepdims=True)
+    return idx, np.where(tot > 0, w / np.where(tot > 0, tot, 1), 0.0)

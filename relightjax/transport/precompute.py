@@ -8,6 +8,7 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
+from .. import hostmem
 from ..errors import NumericalError
 from ..geometry import Geometry
 from ..irradiance import Surface
@@ -26,6 +27,7 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
     reflectance estimate (the ``auto`` probe), returning ``(None, pixel_sky, Estimate)``."""
     t_all = time.perf_counter()
     lay = build_layout(gb, geom, fx, options) if layout is None else layout
+    hostmem.release()  # the layout's ray and interpolation temporaries
     H, W = gb.shape
     N = H * W
     L = np.asarray(photo, np.float64).reshape(N, 3)

@@ -94,7 +94,7 @@ class RayCaster:
         self.part = np.asarray(geom.part)
         self.rays = 0
 
-    def __call__(self, O, D, chunk=1 << 20):
+    def __call__(self, O, D, chunk=1 << 18):
         """``(tri (R,) int, -1 escaped; location (R, 3))``."""
         R = len(O)
         tri = np.full(R, -1, np.int64)

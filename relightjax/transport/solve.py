@@ -39,7 +39,11 @@ def gather_np(lay: Layout, B: np.ndarray) -> np.ndarray:
     Bz = np.concatenate([B, np.zeros((1, B.shape[1]))], 0)
     Eg = Bz[lay.links].mean(1)
     Eg = np.einsum("nj,njc->nc", lay.smooth_w, Eg[lay.smooth_idx])
-    return np.einsum("nk,nkc->nc", lay.up_w, Eg[lay.up_idx])
+    # tap by tap: the (N, 4, C) float64 temporary of one einsum was 96 MiB at 1 MP
+    out = lay.up_w[:, 0, None] * Eg[lay.up_idx[:, 0]]
+    for k in range(1, lay.up_idx.shape[1]):
+        out += lay.up_w[:, k, None] * Eg[lay.up_idx[:, k]]
+    return out
 
 
 def solve_exitance(rho, F, D, B0=None, tol=1e-7, max_iter=2000):
