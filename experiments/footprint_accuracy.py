@@ -40,7 +40,7 @@ def main(argv=None):
     from relightjax.footprint import FrameFootprint, PixelRays
     from relightjax.pipeline import prepare
     from relightjax.reference.accuracy.bundles import ensure_bundle
-    from relightjax.reference.accuracy.evaluate import oracles
+    from relightjax.reference.accuracy.evaluate import oracles, white_direct, white_inputs
     from relightjax.reference.accuracy.metrics import image_metrics
     from relightjax.reference.accuracy.settings import load_config, scene_settings
     from relightjax.reference.common import read_linear
@@ -68,15 +68,12 @@ def main(argv=None):
                                    footprint=FrameFootprint(samples=a.samples, budget=a.budget))
         valid = np.asarray(prep.gbuffer.valid)
         photo = np.asarray(scene.photo, np.float32)
-        white = os.path.join(d, "white")
-        D_o = read_linear(os.path.join(white, "direct_original.exr"))
-        sky = read_linear(os.path.join(white, "sky.exr"))
-        amb_o = np.asarray(scene.lighting.ambient, np.float32)
+        D_o, sky, amb_o = white_inputs(d, scene)
         res = {}
         for tname in ref["targets"]:
             lt = load_lighting(os.path.join(d, "targets", f"{tname}.yaml"))
             gt = read_linear(os.path.join(d, "gt", f"{tname}.exr"))
-            D_r = read_linear(os.path.join(white, f"direct_{tname}.exr"))
+            D_r = white_direct(d, tname)
             oracle, _ = oracles(photo, D_o, D_r, sky, amb_o, np.asarray(lt.ambient, np.float32))
             off = np.asarray(r_off(lt))
             on, aux = r_on(lt, return_aux=True)

@@ -17,6 +17,19 @@ from .metrics import error_shares, image_metrics, luma, orientation_bias, part_b
 from .settings import scene_settings
 
 
+def white_inputs(bundle_dir, scene):
+    """The oracles' inputs under the original lighting from a bundle's Mitsuba ``white/`` renders:
+    ``(D_o (H, W, 3) direct irradiance, sky (H, W, 3) unit sky irradiance, ambient_o (3,))``."""
+    white = os.path.join(bundle_dir, "white")
+    return (read_linear(os.path.join(white, "direct_original.exr")), read_linear(os.path.join(white, "sky.exr")),
+            np.asarray(scene.lighting.ambient, np.float32))
+
+
+def white_direct(bundle_dir, target: str):
+    """Mitsuba's direct irradiance of a bundle's target ``(H, W, 3)`` (``white/direct_<target>.exr``)."""
+    return read_linear(os.path.join(bundle_dir, "white", f"direct_{target}.exr"))
+
+
 def oracles(photo, D_o, D_r, sky, amb_o, amb_r):
     oracle = photo * (D_r + amb_r) / np.maximum(D_o + amb_o, 1e-6)
     oracle_sky = photo * (D_r + amb_r * sky) / np.maximum(D_o + amb_o * sky, 1e-6)
@@ -96,10 +109,7 @@ def evaluate_bundle(name: str, bundle_dir, s: dict, log=print, keep_images: bool
         log(f"[{name}] prepare (raster + bake, {bake_opts.sun_samples} sun samples): {times['prepare_s']:.1f} s")
     valid = np.asarray(prep.gbuffer.valid)
     photo = np.asarray(scene.photo, np.float32)
-    white = os.path.join(d, "white")
-    D_o = read_linear(os.path.join(white, "direct_original.exr"))
-    sky = read_linear(os.path.join(white, "sky.exr"))
-    amb_o = np.asarray(scene.lighting.ambient, np.float32)
+    D_o, sky, amb_o = white_inputs(d, scene)
 
     vr = None
     vs = s["vertex"]
@@ -136,7 +146,7 @@ def evaluate_bundle(name: str, bundle_dir, s: dict, log=print, keep_images: bool
     for tname in names:
         lt = load_lighting(os.path.join(d, "targets", f"{tname}.yaml"))
         gt = read_linear(os.path.join(d, "gt", f"{tname}.exr"))
-        D_r = read_linear(os.path.join(white, f"direct_{tname}.exr"))
+        D_r = white_direct(d, tname)
         amb_r = np.asarray(lt.ambient, np.float32)
         t0 = time.perf_counter()
         ours = np.asarray(prep.relighter(lt))
