@@ -14,7 +14,13 @@ the index against brute force). 8:0 (8x8 tiles, 64 samples) is the control for 1
 packets cut by geometry instead of by screen position). Also the per-frame light-space sort the issue proposes as the alternative:
 ``jnp.argsort`` of one int32 key per sample, timed alone.
 
+``--light point``: the shadow test toward the point light of ``relightjax.bench.point_added``
+(``irradiance.point_term``, jitted) instead of the moved sun; ``+wl`` / ``+batch`` then switch
+``accel.WORKLIST_POINT`` (the point lights' work list, the default, or their batched packets);
+the pair counts are the sun's and are left out.
+
     python benchmarks/packets.py [--synthetic 5x5] [--scale-mp 0.3] [--variants 16:0,16:2,8:0] [--json out.json]
+    python benchmarks/packets.py --light point --variants 16:0+wl,16:0+batch [--synthetic 8x3 --scale-mp 1]
 """
 
 from __future__ import annotations
@@ -28,10 +34,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from relightjax import accel
-from relightjax.bake import surface_from_gbuffer
-from relightjax.bench import bench_lightings, machine_info, scaled_scene, synthetic_scene, time_calls, write_json
+from relightjax.bake import point_light_internal, surface_from_gbuffer
+from relightjax.bench import (
+    bench_lightings,
+    machine_info,
+    point_added,
+    scaled_scene,
+    synthetic_scene,
+    time_calls,
+    write_json,
+)
 from relightjax.geometry import prepare_geometry
-from relightjax.irradiance import sun_term
+from relightjax.irradiance import point_term, sun_term
 from relightjax.raster import rasterize
 
 
@@ -95,10 +109,11 @@ def pair_tests(index, d) -> dict:
             "triangle_culled_tests_per_active_sample": tris * P / max(nact, 1)}
 
 
-def switched_sun_term(flag: str, value: bool = True):
-    """``sun_term`` traced with the accel switch ``flag`` set to ``value`` (``RESORT``,
-    ``EARLY_EXIT``, ``WORKLIST``; ``EARLY_EXIT`` also turns ``WORKLIST`` off, which ignores it), to
-    be jitted on its own: traced once, at its first call, which happens inside the switch."""
+def switched_sun_term(flag: str, value: bool = True, term=sun_term):
+    """``sun_term`` (or ``term``: ``point_term``) traced with the accel switch ``flag`` set to
+    ``value`` (``RESORT``, ``EARLY_EXIT``, ``WORKLIST``, ``WORKLIST_POINT``; ``EARLY_EXIT`` also
+    turns ``WORKLIST`` off, which ignores it), to be jitted on its own: traced once, at its first
+    call, which happens inside the switch."""
     flags = {flag: value, **({"WORKLIST": False} if flag == "EARLY_EXIT" else {})}
 
     def f(surf, d, geom):
@@ -106,7 +121,7 @@ def switched_sun_term(flag: str, value: bool = True):
         for k, v in flags.items():
             setattr(accel, k, v)
         try:
-            return sun_term(surf, d, geom)
+            return term(surf, d, geom)
         finally:
             for k, v in old.items():
                 setattr(accel, k, v)
@@ -159,6 +174,8 @@ def main(argv=None) -> int:
                     help="PT:LEVELS, morton, light, light0, comma-separated (first: reference); a suffix "
                          "+exit (accel.EARLY_EXIT), +wl / +batch (accel.WORKLIST on / off: the flat pair list, "
                          "the default for suns, or the batched packets) switches the query")
+    ap.add_argument("--light", choices=("sun", "point"), default="sun",
+                    help="the moved sun (default) or bench.point_added's point light")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     ns, sub = (int(x) for x in args.synthetic.split("x"))
@@ -167,11 +184,15 @@ def main(argv=None) -> int:
     gb = rasterize(geom, scene.camera)
     d = bench_lightings(scene, scene.lighting)["sun_moved"].sun_direction[0]
     d0 = scene.lighting.sun_direction[0]
-    sj = jax.jit(sun_term)
+    point = args.light == "point"
+    if point:  # the light of the frames' point_added case, in the internal frame
+        d = point_light_internal(geom, point_added(scene.lighting, scene), -1)
+    term, wl = (point_term, "WORKLIST_POINT") if point else (sun_term, "WORKLIST")
+    sj = jax.jit(term)
     fns = {L: jax.jit(switched_sun_term("RESORT")) if L.startswith("resort")
            else jax.jit(switched_sun_term("EARLY_EXIT")) if L.endswith("+exit")
-           else jax.jit(switched_sun_term("WORKLIST")) if L.endswith("+wl")
-           else jax.jit(switched_sun_term("WORKLIST", False)) if L.endswith("+batch") else sj
+           else jax.jit(switched_sun_term(wl, True, term)) if L.endswith("+wl")
+           else jax.jit(switched_sun_term(wl, False, term)) if L.endswith("+batch") else sj
            for L in args.variants.split(",")}
     surfs, ref, work = {}, None, {}
     levels = args.variants.split(",")
@@ -183,7 +204,8 @@ def main(argv=None) -> int:
             got = np.asarray(fns[L](surfs[L], d, geom))
             ref = got if ref is None else ref
             assert np.array_equal(got, ref), f"variant {L} differs from {levels[0]}"
-            work[L] = pair_tests(resorted(surfs[L].index, d) if L.startswith("resort") else surfs[L].index, d)
+            work[L] = {} if point else pair_tests(resorted(surfs[L].index, d) if L.startswith("resort")
+                                                  else surfs[L].index, d)
             log(f"  {L}: built, equal to {levels[0]}; {work[L]}")
     finally:
         accel.PT, accel.SPLIT_LEVELS, accel.IMAGE_PACKETS, accel.LIGHT_DIR = old
@@ -197,7 +219,7 @@ def main(argv=None) -> int:
             cpus[L].append((time.process_time() - c0) * 1e3 / (args.frames + 1))  # + time_calls' warm-up call
             times[L].append(t["median_ms"])
             mins[L].append(t["min_ms"])
-    out = {"machine": machine_info(), "scene": scene.path, "triangles": int(geom.num_triangles),
+    out = {"machine": machine_info(), "scene": scene.path, "light": args.light, "triangles": int(geom.num_triangles),
            "pixels": int(scene.camera.width * scene.camera.height), "variants": {}}
     t0, m0 = np.median(times[levels[0]]), np.min(mins[levels[0]])
     for L in levels:
@@ -211,7 +233,8 @@ def main(argv=None) -> int:
         log(f"  {L} ({P} samples a packet): median {np.median(times[L]):.1f} ms "
             f"({np.median(times[L]) / t0:.2f}x {levels[0]}), min {np.min(mins[L]):.1f} ms "
             f"({np.min(mins[L]) / m0:.2f}x), CPU {np.median(cpus[L]):.1f} ms a call "
-            f"({np.median(cpus[L]) / np.median(cpus[levels[0]]):.2f}x); {work[L]['tests_per_active_sample']:.0f} tests per active sample")
+            f"({np.median(cpus[L]) / np.median(cpus[levels[0]]):.2f}x)"
+            + (f"; {work[L]['tests_per_active_sample']:.0f} tests per active sample" if work[L] else ""))
     key = jnp.asarray(np.random.default_rng(0).integers(0, 2**30, surfs[levels[0]].size).astype(np.int32))
     srt = jax.jit(jnp.argsort)
     out["argsort_ms"] = time_calls(lambda: srt(key), args.frames)["median_ms"]

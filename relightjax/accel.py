@@ -50,7 +50,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .geometry import Geometry
 from .lightspace import light_order, relayout
 from .shadow import cone_hit, directional_hit, orthonormal_basis
-from .worklist import occluded_pairs
+from .worklist import cone_pass, occluded_pairs, occluded_pairs_point
 
 TB = 16  # triangles per block
 SB = 16  # blocks per superblock
@@ -64,6 +64,7 @@ IMAGE_PACKETS = "tiles"  # image packets: "tiles" (PT x PT screen tiles) or "mor
 LIGHT_DIR = None  # a unit direction: image packets in light-space Morton order toward it (lightspace.py)
 EARLY_EXIT = False  # a packet's block loops stop once all its active samples are occluded
 RESORT = False  # sun queries re-form the packets in light space per frame (lightspace.relayout; measured slower)
+WORKLIST_POINT = True  # point-light queries through the same work list (worklist.py; measured: see docs/performance.md)
 WORKLIST = True  # sun queries test a flat (packet, block) work list in fixed chunks (worklist.py; measured 0.56-0.71x the time)
 
 
@@ -412,21 +413,8 @@ def _unsort(rows_sorted, order, inv):
     return rows_sorted.reshape(-1)[rank[inv // P] * P + inv % P]
 
 
-def _cone_pass(sph, L, a, cos_a, sin_a, dmax):
-    """Can a segment from ``L`` to a point within the packet cone (axis ``a``, half-angle with
-    ``cos_a``/``sin_a``, points no farther than ``dmax``) meet the spheres ``sph (4, G)``?"""
-    u = sph[:3] - L[:, None]
-    D = jnp.sqrt(jnp.sum(u * u, 0))
-    r = sph[3]
-    sin_b = jnp.clip(r / jnp.maximum(D, 1e-30), 0.0, 1.0)
-    cos_b = jnp.sqrt(1.0 - sin_b * sin_b)
-    cos_ab = cos_a * cos_b - sin_a * sin_b  # cos(alpha + beta), valid while alpha + beta < pi
-    wide = (cos_a * sin_b + sin_a * cos_b < 0) | (cos_ab <= -1)  # alpha + beta >= pi
-    ang = (jnp.sum(a[:, None] * u, 0) >= cos_ab * D - 1e-6) | wide | (D <= r)
-    return ang & (D - r < dmax) & (r >= 0)
-
-
-def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"]) -> Bool[Array, " N"]:
+def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"], *,
+                                  worklist: bool | None = None) -> Bool[Array, " N"]:
     """:func:`~relightjax.shadow.occluded_toward_point_soa` of the indexed samples toward the
     point ``light`` (internal frame), in the samples' original order. Samples facing away from
     the light and invalid ones are reported unoccluded (callers weight by ``max(0, n.l)``).
@@ -434,6 +422,8 @@ def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"]) 
     Culls: a block is tested by a packet only if its bounding sphere meets the cone from the
     light around the packet's bounding sphere, nearer than the packet's farthest point; the
     closed-part cull is not used (it would need to know whether the light is inside a part).
+    ``worklist`` (static; None: :data:`WORKLIST_POINT`): the candidate pairs as one flat list
+    (:func:`~relightjax.worklist.occluded_pairs_point`), else packets in vmapped batches.
     """
     Lp = light
     V = index.bv  # (3 corners, 3 xyz, NB, TB)
@@ -473,8 +463,12 @@ def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"]) 
     cos_a = jnp.where(inside, -1.0, jnp.sqrt(1.0 - sin_a * sin_a))
     sin_a = jnp.where(inside, 0.0, sin_a)
     dmax = Dp + rp
-    msb_all = jax.vmap(lambda a, ca, sa, dm: _cone_pass(index.ssph, Lp, a, ca, sa, dm))(a_all.T, cos_a, sin_a, dmax)
+    msb_all = jax.vmap(lambda a, ca, sa, dm: cone_pass(index.ssph, Lp, a, ca, sa, dm))(a_all.T, cos_a, sin_a, dmax)
     msb_all = msb_all & (rp >= 0)[:, None] & jnp.any(act, 1)[:, None]
+    if WORKLIST_POINT if worklist is None else worklist:
+        occ = occluded_pairs_point(msb_all, index.bsph, Lp, (a_all, cos_a, sin_a, dmax), coef, tid,
+                                   jnp.stack([Dx, Dy, Dz]), P3, index.pown, act)
+        return occ.reshape(-1)[index.inv]
     nsb_all = jnp.sum(msb_all, 1)
     order = jnp.argsort(nsb_all)
 
@@ -488,7 +482,7 @@ def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"]) 
         def sbody(k, occ):
             base = sidx[k] * SB
             bs = jax.lax.dynamic_slice(index.bsph, (0, base), (4, SB))
-            mb = _cone_pass(bs, Lp, a, ca, sa, dm)
+            mb = cone_pass(bs, Lp, a, ca, sa, dm)
             bidx = jnp.nonzero(mb, size=SB, fill_value=0)[0] + base
 
             def bbody(m, occ):

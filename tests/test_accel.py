@@ -353,3 +353,42 @@ def test_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monkeypatc
         np.testing.assert_array_equal(occ, batched, err_msg=f"cap {cap}, chunk {chunk}")
     assert accel.WORKLIST  # the default for suns: sun_term through the index is brute force's
     np.testing.assert_array_equal(np.asarray(jax.jit(sun_term)(tiles, d, geom)), np.asarray(_sun(surf, d, geom)))
+
+
+@pytest.mark.parametrize("where", ["among the boxes", "above the clutter", "inside the sphere", "far away"])
+def test_point_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monkeypatch, where):
+    """Point lights through the flat (packet, block) work list (accel.WORKLIST_POINT, the default,
+    relightjax/worklist.py): the candidate pairs are the batched packets' (the same cone cull), so
+    the same bits as brute force and as the batched path (worklist=False), for lights inside
+    the scene (among the boxes, above them, inside the closed sphere: all in shadow) and one far away, also when the candidate (packet, superblock) pairs overflow the
+    segment capacity many times over and the chunks hold 5 pairs."""
+    import functools
+
+    from relightjax import accel, worklist
+    from relightjax.accel import occluded_toward_point_indexed
+    from relightjax.shadow import occluded_toward_point_soa
+
+    geom, gb, surf = clutter
+    lw = {"among the boxes": [2.0, -1.0, 0.4], "above the clutter": [-2.0, 1.0, 3.0],
+          "inside the sphere": [0.5, -0.3, 2.5], "far away": [-30.0, 20.0, 25.0]}[where]
+    L = jnp.asarray(geom.to_internal(np.asarray(lw)))
+    tiles = surf.with_index(geom, gb.shape, force=True)
+    p = np.asarray(surf.position)
+    active = np.asarray(surf.valid) & (np.einsum("kn,kn->n", np.asarray(surf.normal), p - np.asarray(L)[:, None]) < 0)
+    brute = np.asarray(jax.jit(occluded_toward_point_soa)(surf.position, L, geom, surf.tri))
+    batched = np.asarray(jax.jit(functools.partial(occluded_toward_point_indexed, worklist=False))(tiles.index, L))
+    np.testing.assert_array_equal(batched[active], brute[active])
+    assert brute[active].sum() > 20
+    assert (~brute[active]).sum() > 20 or where == "inside the sphere"  # there every sample is in its shadow
+    P = tiles.index.pvalid.shape[1]
+    shadowed_packets = np.unique(np.asarray(tiles.index.inv)[active & brute] // P).size
+    for cap, chunk in ((None, None), (3, 5)):
+        if cap is not None:
+            assert shadowed_packets > 4 * cap, (shadowed_packets, cap)
+            monkeypatch.setattr(worklist, "CAP", cap)
+            monkeypatch.setattr(worklist, "CHUNK", chunk)
+        occ = np.asarray(jax.jit(functools.partial(occluded_toward_point_indexed, worklist=True))(tiles.index, L))
+        assert not occ[~active].any()
+        np.testing.assert_array_equal(occ, batched, err_msg=f"cap {cap}, chunk {chunk}")
+    assert accel.WORKLIST_POINT  # the default: point_term through the index is brute force's
+    np.testing.assert_array_equal(np.asarray(_point(tiles, L, geom)), np.asarray(_point(surf, L, geom)))
