@@ -270,9 +270,10 @@ class Relighter(eqx.Module):
     def _indirect(self, lighting: Lighting) -> Float[Array, "3 N"]:
         """Indirect irradiance at the pixels: the cached unit terms of lights that match an
         original one (and the ambient, whose geometry never changes) re-weighted by their new
-        RGB, plus one pass of the transport for the direct light of the others at the patches."""
+        RGB, plus one pass of the transport for the direct light of the others at the patches'
+        sub-samples."""
         tr, s = self.transport, self.transport.samples
-        M = tr.num_patches
+        M = tr.num_samples
         S0, P0 = self.sun_direction_o.shape[0], self.point_position_o.shape[0]
         L0 = 1 + S0 + P0
         W = [lighting.ambient] + [jnp.zeros(3, jnp.float32)] * (L0 - 1)
@@ -282,7 +283,7 @@ class Relighter(eqx.Module):
 
         def light(same, k0, rgb, finite, term_fn):
             """A cached original light (the first that matches) takes ``rgb`` as its weight;
-            another adds its direct light at the patches to the transport's input."""
+            another adds its direct light at the sub-samples to the transport's input."""
             nonlocal new, any_new
             hit = jnp.zeros((), bool)
             if same is not None:
@@ -291,7 +292,7 @@ class Relighter(eqx.Module):
                 for k in range(same.shape[0]):
                     W[k0 + k] = W[k0 + k] + jnp.where(first[k], rgb, 0.0)
             ok = ~hit & finite
-            term = jax.lax.cond(ok, lambda: tr.patch_mean(term_fn()), zero)
+            term = jax.lax.cond(ok, term_fn, zero)
             new = new + rgb[:, None] * term[None, :]
             any_new = any_new | ok
 

@@ -188,13 +188,12 @@ def forward(geom, gb, lay, lighting, opts, bounce=True):
     H, W = gb.shape
     d = bake(gb, geom, lighting, opts, sky=lay.pixel_sky)
     samples = tp.Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
-    units = tp.sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), lay.sample_weight, lay.sky,
-                                 geom, lighting, opts.sun_samples, opts.seed)
-    Dm = np.einsum("lc,lm->mc", tp.light_weights(lighting), units)
+    _, units = tp.sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), lay.sample_weight, lay.sky,
+                                    geom, lighting, opts.sun_samples, opts.seed, per_sample=True)
+    Ds = np.einsum("lc,ls->cs", tp.light_weights(lighting), units)  # direct light at the sub-samples
     R = np.array([RHO[int(p)] for p in lay.part])
-    B = np.einsum("cij,jc->ic", tp.operator(R, lay.F).astype(np.float64), Dm)
     tr = tp.device_transport(lay, R)
-    E = np.asarray(tr.gather(jnp.asarray(B.T, jnp.float32))).T.reshape(H, W, 3) if bounce else 0.0
+    E = np.asarray(tr.indirect(jnp.asarray(Ds, jnp.float32))).T.reshape(H, W, 3) if bounce else 0.0
     part = np.asarray(gb.part)
     rho_px = np.stack([np.asarray(RHO[0]), *(np.asarray(RHO[k]) for k in (1, 2))])[np.maximum(part, 0)]
     L = rho_px / np.pi * (np.asarray(d.irradiance) + E)
@@ -217,6 +216,69 @@ def build(world, photo=None, options=OPTS):
     ind, _, est = tp.build(gb, geom, float(cam.K[0, 0]), photo, LO, np.asarray(d.sun_terms).reshape(1, H * W),
                            np.zeros((0, H * W)), opts, options, layout=lay)
     return ind, est, Relighter.build(photo, gb, geom, with_indirect(d, ind))
+
+
+def _unit_direct(geom, lay, lighting, opts):
+    """Direct light of ``lighting`` at the layout's sub-samples ``(3, S)`` and patches ``(3, M)``."""
+    samples = tp.Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
+    up, us = tp.sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), lay.sample_weight, lay.sky,
+                                  geom, lighting, opts.sun_samples, opts.seed, per_sample=True)
+    w = tp.light_weights(lighting)
+    return np.einsum("lc,ls->cs", w, us), np.einsum("lc,lm->cm", w, up)
+
+
+def test_subsample_first_hop_identities(world):
+    """The sub-sample model's identities: the sparse form factors Fs summed over each patch's
+    sub-samples are F (the same rays); with a direct light that is constant over each patch it
+    is the patch model exactly; and its indirect irradiance solves (I - F rho) E = Fs (rho D_s)."""
+    geom, gb, lay, opts, *_ = world
+    M = lay.num_patches
+    Fp = np.zeros((M, M))
+    np.add.at(Fp, (lay.fs_row, lay.sample_patch[lay.fs_col]), lay.fs_w)
+    np.testing.assert_allclose(Fp, lay.F, atol=1e-6)
+    R = np.array([RHO[int(p)] for p in lay.part])
+    fine, coarse = tp.device_transport(lay, R), tp.device_transport(lay, R, sample_direct=False)
+    Ds, Dp = _unit_direct(geom, lay, LN, opts)
+    flat = jnp.asarray(Dp[:, lay.sample_patch], jnp.float32)
+    np.testing.assert_allclose(np.asarray(fine.sample_exitance(flat)), np.asarray(coarse.sample_exitance(flat)),
+                               rtol=2e-5, atol=1e-6)
+    Bs = np.asarray(fine.sample_exitance(jnp.asarray(Ds, jnp.float32)), np.float64).T  # (S, 3)
+    rs = R[lay.sample_patch]
+    Es = Bs / rs - Ds.T  # every sub-sample of a patch carries the patch's E
+    Ep = np.zeros((M, 3))
+    Ep[lay.sample_patch] = Es
+    np.testing.assert_allclose(Es, Ep[lay.sample_patch], rtol=1e-4, atol=1e-6)
+    E1 = np.zeros((M, 3))
+    np.add.at(E1, lay.fs_row, lay.fs_w[:, None] * (rs * Ds.T)[lay.fs_col])
+    res = Ep - lay.F.astype(np.float64) @ (R * Ep) - E1
+    assert np.abs(res).max() < 1e-4 * np.abs(Ep).max()
+    # and the sub-samples' direct light matters: a shadow inside a patch changes the result
+    assert np.abs(np.asarray(fine.indirect(jnp.asarray(Ds, jnp.float32)))
+                  - np.asarray(coarse.indirect(jnp.asarray(Ds, jnp.float32)))).max() > 1e-3
+
+
+def test_subsample_model_converges_faster_in_the_patch_count():
+    """Indirect light under a new sun and a point lamp on few, large patches (48 on this scene,
+    a patch ~0.7 m across, the sun's shadows smaller), against the same physics on 768 patches:
+    reading each sub-sample's own direct light for the first and the last bounce halves the
+    error of the patch-mean model (measured 0.049 against 0.100 relative RMS; the reference's
+    own Monte Carlo error is ~0.01)."""
+    V, F, P, cam = l_scene()
+
+    def indirect(o, sample_direct):
+        geom, gb, lay = layout_of(V, F, P, cam, o)
+        Ds, _ = _unit_direct(geom, lay, LN, BakeOptions(sun_samples=1))
+        R = np.array([RHO[int(p)] for p in lay.part])
+        tr = tp.device_transport(lay, R, sample_direct=sample_direct)
+        return np.asarray(tr.indirect(jnp.asarray(Ds, jnp.float32))).T, np.asarray(gb.valid).reshape(-1)
+
+    ref, valid = indirect(tp.TransportOptions(patches=768, patch_samples=8, gather_stride=3, gather_rays=144), False)
+    coarse = tp.TransportOptions(patches=48, patch_samples=16, gather_stride=3, gather_rays=144)
+    err = {}
+    for sd in (False, True):
+        e, _ = indirect(coarse, sd)
+        err[sd] = float(np.sqrt(np.mean((e[valid] - ref[valid]) ** 2) / np.mean(ref[valid] ** 2)))
+    assert err[True] < 0.7 * err[False] and err[True] < 0.07, err
 
 
 def test_reflectance_recovered_and_energy_conserved(world):
@@ -382,9 +444,10 @@ def test_demo_old_shadow_ghost_shrinks():
     with a second Mitsuba render of the photo and the truth (experiments/demo_ghost.py), a
     relighting without any bias would reach 41.3 dB on the crop and 48.7 dB elsewhere (a
     7.4 dB gap: the ratio multiplies the 256-spp photo's noise by I_r / I_o ~ 4 there).
-    Measured: 34.0 against 44.5 dB (gap 10.4; 58% of the crop's error on its one-pixel rim of
-    penumbra and edge pixels). So this asserts what is reached: auto turns the mode on, the
-    crop gains >= 6 dB over the paper's model, and the gap is <= 12 dB (it was 17 dB)."""
+    Measured with the patch-mean gather: 34.3 against 44.5 dB (gap 10.2; 58% of the crop's error
+    on its one-pixel rim of penumbra and edge pixels); with the sub-sample first and last bounce
+    35.4 against 44.8 dB (gap 9.4). So this asserts what is reached: auto turns the mode on,
+    the crop gains >= 6 dB over the paper's model, and the gap is <= 10.5 dB (it was 17 dB)."""
     from relightjax.demo import demo_scene_path
     from relightjax.io import read_image
     from relightjax.metrics import psnr_srgb
@@ -407,5 +470,5 @@ def test_demo_old_shadow_ghost_shrinks():
         res[mode] = (psnr_srgb(out, gt, ghost), psnr_srgb(out, gt, valid & ~ghost), p.interreflection["on"])
     assert res["auto"][2] and not res["off"][2]
     assert res["auto"][0] >= res["off"][0] + 6.0
-    assert res["auto"][1] - res["auto"][0] <= 12.0
+    assert res["auto"][1] - res["auto"][0] <= 10.5
     assert res["auto"][1] >= res["off"][1]  # and the rest of the image gains too

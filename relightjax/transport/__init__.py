@@ -32,10 +32,13 @@ Discretisation (precomputed once per scene in :func:`build`, host side):
   a patch the camera does not see takes the median of the visible patches of its part, else
   :attr:`TransportOptions.prior_reflectance` (or a per-part value given by the scene). Values
   at or above ``max_reflectance`` are clamped and counted.
-- **Operator**: ``T_c = (I - diag(rho_c) F)^-1 diag(rho_c)`` per channel, dense (the
-  direct-to-indirect structure of Hasan et al. 2006): a frame's indirect light is
-  ``E = G T D_patch`` - one ``M x M`` product per channel, a gather of ``gather_rays`` links
-  per grid point and a 4-tap interpolation per pixel (:meth:`Transport.indirect`).
+- **Operator**: ``T_c = F (I - diag(rho_c) F)^-1 diag(rho_c)`` per channel, dense (the
+  direct-to-indirect structure of Hasan et al. 2006): the patches' multi-bounce indirect
+  irradiance is ``E_p = T D_patch``. The last bounce is read at the patches' sub-samples,
+  ``B_s = rho_p (D_s + E_p)`` with each sub-sample's own direct light ``D_s`` (a shadow smaller
+  than a patch still changes the bounce light it casts), and a frame's indirect light at the
+  pixels is ``E = G B_s`` - one ``M x M`` product per channel, a gather of ``gather_rays``
+  links per grid point and a 4-tap interpolation per pixel (:meth:`Transport.indirect`).
 
 With zero reflectance (or nothing to bounce off) ``E = 0`` and the paper's ratio is recovered.
 
@@ -47,16 +50,16 @@ operator, the ``auto`` rule), :mod:`.device` (the per-frame transport), :mod:`.p
 
 from __future__ import annotations
 
-from .device import Indirect, Transport, combine_indirect, compress_links, device_transport, light_weights, sample_unit_terms
+from .device import Indirect, Transport, combine_indirect, compress_links, compress_rows, device_transport, light_weights, sample_unit_terms
 from .layout import Layout, build_layout
 from .options import AUTO_MIN_SHARE, AUTO_MIN_SLOPE, MODES, PROBE, TransportOptions, gather_stride_for, patch_count
 from .precompute import build
 from .rays import RayCaster, offset_origins
-from .solve import Estimate, bounce_slope, decide, estimate, gather_np, operator, solve_exitance
+from .solve import Estimate, bounce_slope, decide, estimate, gather_np, incident_operator, operator, sample_exitance, solve_exitance
 from ..errors import NumericalError
 from ..irradiance import Surface
 
 __all__ = ["AUTO_MIN_SHARE", "AUTO_MIN_SLOPE", "MODES", "PROBE", "Estimate", "Indirect", "Layout", "NumericalError",
            "RayCaster", "Surface", "Transport", "TransportOptions", "bounce_slope", "build", "build_layout",
-           "combine_indirect", "compress_links", "decide", "device_transport", "estimate", "gather_stride_for", "light_weights",
-           "gather_np", "offset_origins", "operator", "patch_count", "sample_unit_terms", "solve_exitance"]
+           "combine_indirect", "compress_links", "compress_rows", "decide", "device_transport", "estimate", "gather_stride_for", "light_weights",
+           "gather_np", "incident_operator", "offset_origins", "operator", "sample_exitance", "patch_count", "sample_unit_terms", "solve_exitance"]

@@ -13,7 +13,7 @@ from jaxtyping import Array, Float, Int
 from ..geometry import Geometry
 from ..irradiance import Surface
 from .layout import Layout
-from .solve import operator
+from .solve import incident_operator
 
 
 # ---------------------------------------------------------------------------------------------
@@ -26,13 +26,17 @@ class Transport(eqx.Module):
 
     ``samples``: the sub-samples as a shadow-ray :class:`~relightjax.irradiance.Surface`;
     ``sample_patch (S,)``; ``sample_weight (S,)``; ``sky (M,)`` patch sky visibility;
-    ``op (3, M, M)`` the multi-bounce operator ``(I - rho F)^-1 rho`` per channel;
-    ``link_idx``, ``link_w``: each gather point's hit patches and their shares of its ``K`` rays
-    (escaped rays dropped), in buckets of equal width (:func:`compress_links`: points sorted by
-    how many patches their rays hit, so a point pays for what it hit, not for ``K``);
-    ``smooth_idx/smooth_w (Ng, 9)`` the grid filter;
-    ``up_idx (4, N)``, ``up_w (4, N)`` pixel interpolation;
-    ``reflectance (3, M)`` the patches' estimated reflectance."""
+    ``op (3, M, M)`` the multi-bounce operator ``F (I - rho F)^-1 rho`` per channel: a patch's
+    indirect irradiance ``E = op D`` for direct irradiance ``D`` at the patches;
+    ``link_idx``, ``link_w``: each gather point's hit sub-samples and their shares of its ``K``
+    rays (escaped rays dropped), in buckets of equal width (:func:`compress_links`: points
+    sorted by how many sub-samples their rays hit, so a point pays for what it hit, not for
+    ``K``); ``smooth_idx/smooth_w (Ng, 9)`` the grid filter; ``up_idx (4, N)``, ``up_w (4, N)``
+    pixel interpolation; ``reflectance (3, M)`` the patches' estimated reflectance;
+    ``fs_idx``, ``fs_w``, ``fs_inv``: the sparse patch <- sub-sample form factors ``Fs``
+    (:func:`compress_rows` buckets; ``fs_inv`` maps a patch to its row of the bucketed order);
+    ``sample_direct``: the first and the last bounce read each sub-sample's own direct light
+    (``True``) or the patch means (``False``, the patch-resolution model, kept for comparison)."""
 
     samples: Surface
     sample_patch: Int[Array, " S"]
@@ -46,43 +50,81 @@ class Transport(eqx.Module):
     up_idx: Int[Array, "4 N"]
     up_w: Float[Array, "4 N"]
     reflectance: Float[Array, "3 M"]
+    fs_idx: tuple = ()
+    fs_w: tuple = ()
+    fs_inv: Int[Array, " M"] | None = None
+    sample_direct: bool = eqx.field(static=True, default=True)
 
     @property
     def num_patches(self) -> int:
         return int(self.sky.shape[0])
 
-    def patch_mean(self, per_sample: Float[Array, " S"]) -> Float[Array, " M"]:
-        """Mean of a sub-sample quantity over each patch."""
-        return jax.ops.segment_sum(per_sample * self.sample_weight, self.sample_patch, num_segments=self.num_patches,
-                                   indices_are_sorted=False)
+    @property
+    def num_samples(self) -> int:
+        return int(self.sample_patch.shape[0])
 
-    def exitance(self, direct: Float[Array, "3 M"]) -> Float[Array, "3 M"]:
-        """Multi-bounce exitance ``B = (I - rho F)^-1 rho D`` of the patches."""
+    def patch_mean(self, per_sample: Float[Array, "... S"]) -> Float[Array, "... M"]:
+        """Mean of a sub-sample quantity over each patch (over the last axis)."""
+        x = jnp.moveaxis(per_sample * self.sample_weight, -1, 0)
+        out = jax.ops.segment_sum(x, self.sample_patch, num_segments=self.num_patches, indices_are_sorted=False)
+        return jnp.moveaxis(out, 0, -1)
+
+    def incident(self, direct: Float[Array, "3 M"]) -> Float[Array, "3 M"]:
+        """Multi-bounce indirect irradiance ``E = F B`` of the patches, ``B = rho (D + E)``."""
         # a batched matrix-vector product: XLA:CPU ran it 3.6x faster than the same einsum
         return jax.vmap(jnp.matmul)(self.op, direct)
 
+    def exitance(self, direct: Float[Array, "3 M"]) -> Float[Array, "3 M"]:
+        """Multi-bounce exitance ``B = (I - rho F)^-1 rho D = rho (D + F B)`` of the patches."""
+        return self.reflectance * (direct + self.incident(direct))
+
     def gather(self, B: Float[Array, "3 M"]) -> Float[Array, "3 N"]:
-        """Indirect irradiance at the pixels from patch exitance ``B``: the mean exitance that
-        each gather point's rays hit, interpolated to the pixels."""
+        """Indirect irradiance at the pixels from patch exitance ``B`` (every sub-sample of a
+        patch carrying the patch's exitance)."""
+        return self.gather_samples(B[:, self.sample_patch])
+
+    def gather_samples(self, Bs: Float[Array, "3 S"]) -> Float[Array, "3 N"]:
+        """Indirect irradiance at the pixels from sub-sample exitance ``Bs``: the mean exitance
+        that each gather point's rays hit, filtered and interpolated to the pixels."""
         # rows of 3 channels: gathering whole rows ran 2x faster than per-channel gathers
-        Bt = B.T  # (M, 3)
-        Eg = jnp.concatenate([jnp.einsum("nu,nuc->nc", w, Bt[i]) for i, w in zip(self.link_idx, self.link_w)], 0)
+        Bt = Bs.T  # (S, 3)
+        Eg = _bucketed(self.link_idx, self.link_w, Bt)
         Eg = jnp.einsum("nj,njc->nc", self.smooth_w, Eg[self.smooth_idx])  # the grid filter
         out = self.up_w[0][:, None] * Eg[self.up_idx[0]]
         for j in range(1, 4):
             out = out + self.up_w[j][:, None] * Eg[self.up_idx[j]]
         return out.T
 
-    def indirect(self, direct: Float[Array, "3 M"]) -> Float[Array, "3 N"]:
-        """Indirect irradiance at the pixels for direct irradiance ``(3, M)`` at the patches."""
-        return self.gather(self.exitance(direct))
+    def sample_exitance(self, direct_s: Float[Array, "3 S"]) -> Float[Array, "3 S"]:
+        """Exitance of every sub-sample for direct irradiance ``direct_s`` at the sub-samples:
+        ``B_s = rho_p (D_s + E_p)`` with ``E_p`` the multi-bounce indirect irradiance of its
+        patch ``p``. With :attr:`sample_direct`, the first hop is at sub-sample resolution,
+        ``E1 = Fs (rho D_s)``, and the later bounces at patch resolution,
+        ``E = (I - F rho)^-1 E1 = E1 + op E1``: a shadow smaller than a patch still changes the
+        bounce light that it sends to the patches and to the pixels."""
+        rho_s = self.reflectance[:, self.sample_patch]
+        if self.sample_direct:
+            E1 = _bucketed(self.fs_idx, self.fs_w, (rho_s * direct_s).T)[self.fs_inv].T
+            Ep = E1 + self.incident(E1)
+            own = direct_s
+        else:
+            Dp = self.patch_mean(direct_s)
+            Ep = self.incident(Dp)
+            own = Dp[:, self.sample_patch]
+        return rho_s * (own + Ep[:, self.sample_patch])
+
+    def indirect(self, direct_s: Float[Array, "3 S"]) -> Float[Array, "3 N"]:
+        """Indirect irradiance at the pixels for direct irradiance ``(3, S)`` at the sub-samples."""
+        return self.gather_samples(self.sample_exitance(direct_s))
 
 
 def sample_unit_terms(samples: Surface, sample_patch, sample_weight, sky, geom: Geometry, lighting, sun_samples: int,
-                      seed: int, shadows: bool = True) -> np.ndarray:
+                      seed: int, shadows: bool = True, per_sample: bool = False):
     """Unit direct terms of every light of ``lighting`` at the patches, in the Relighter's order
     (ambient = the patch's sky visibility, then suns with their discs as the bake samples them,
-    then point lights): ``(1 + S0 + P0, M)`` numpy."""
+    then point lights): ``(1 + S0 + P0, M)`` numpy. ``per_sample``: return
+    ``(patch terms, sub-sample terms (1 + S0 + P0, S))``, the ambient row of a sub-sample being
+    its patch's sky visibility."""
     from ..bake import bake_surface
     from ..bake import BakeOptions
 
@@ -92,7 +134,14 @@ def sample_unit_terms(samples: Surface, sample_patch, sample_weight, sky, geom: 
     wt = jnp.asarray(sample_weight, jnp.float32)
     seg = lambda x: np.asarray(jax.ops.segment_sum(x * wt, sample_patch, num_segments=M))
     rows = [np.asarray(sky)] + [seg(st[i]) for i in range(st.shape[0])] + [seg(pt[j]) for j in range(pt.shape[0])]
-    return np.stack(rows).astype(np.float64)
+    patch = np.stack(rows).astype(np.float64)
+    if not per_sample:
+        return patch
+    S = int(np.asarray(sample_patch).shape[0])
+    sub = [np.asarray(sky, np.float64)[np.asarray(sample_patch)]]
+    sub += [np.asarray(st[i], np.float64)[:S] for i in range(st.shape[0])]
+    sub += [np.asarray(pt[j], np.float64)[:S] for j in range(pt.shape[0])]
+    return patch, np.stack(sub)
 
 
 def compress_links(links: np.ndarray, M: int):
@@ -107,43 +156,62 @@ def compress_links(links: np.ndarray, M: int):
     uniq, cnt = np.unique(key.reshape(-1), return_counts=True)
     row, col = uniq // (M + 1), uniq % (M + 1)
     hit = col < M
-    row, col, share = row[hit], col[hit], cnt[hit] / K
-    U = np.bincount(row, minlength=Ng)
+    return compress_rows(row[hit], col[hit], cnt[hit] / K, Ng)
+
+
+def compress_rows(row: np.ndarray, col: np.ndarray, weight: np.ndarray, n_rows: int):
+    """A sparse matrix given as distinct ``(row, col, weight)`` entries, sorted by ``row``, as
+    rows bucketed by their entry count (:func:`compress_links`' return value)."""
+    row = np.asarray(row, np.int64)
+    U = np.bincount(row, minlength=n_rows)
     width = np.maximum(1, 2 ** np.ceil(np.log2(np.maximum(U, 1)))).astype(np.int64)
-    perm = np.lexsort((np.arange(Ng), width))
+    perm = np.lexsort((np.arange(n_rows), width))
     start = np.concatenate([[0], np.cumsum(U)[:-1]])
     pos = np.arange(len(row)) - start[row]
     idx, w = [], []
     for b in np.unique(width):
         pts = perm[width[perm] == b]
-        slot = np.full(Ng, -1, np.int64)
+        slot = np.full(n_rows, -1, np.int64)
         slot[pts] = np.arange(len(pts))
         ib = np.zeros((len(pts), int(b)), np.int32)
         wb = np.zeros((len(pts), int(b)), np.float32)
         m = slot[row] >= 0
         ib[slot[row[m]], pos[m]] = col[m]
-        wb[slot[row[m]], pos[m]] = share[m]
+        wb[slot[row[m]], pos[m]] = weight[m]
         idx.append(ib)
         w.append(wb)
     return perm, tuple(idx), tuple(w)
 
 
-def device_transport(lay: Layout, rho: np.ndarray, samples: Surface | None = None) -> Transport:
+def _bucketed(idx, w, X):
+    """Rows of a :func:`compress_rows` matrix times ``X (cols, C)``, in the bucketed order."""
+    return jnp.concatenate([jnp.einsum("nu,nuc->nc", wb, X[ib]) for ib, wb in zip(idx, w)], 0)
+
+
+def device_transport(lay: Layout, rho: np.ndarray, samples: Surface | None = None,
+                     sample_direct: bool = True) -> Transport:
     """The per-frame :class:`Transport` for a layout and patch reflectances ``(M, 3)``
-    (``samples``: the patch sub-samples' shadow-ray surface, default built from the layout)."""
+    (``samples``: the patch sub-samples' shadow-ray surface, default built from the layout;
+    ``sample_direct``: :attr:`Transport.sample_direct`)."""
     if samples is None:
         samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
-    perm, idx, w = compress_links(np.asarray(lay.links), lay.num_patches)
+    perm, idx, w = compress_links(np.asarray(lay.links_sample), len(lay.sample_patch))
+    M = lay.num_patches
+    fperm, fidx, fw = compress_rows(lay.fs_row, lay.fs_col, lay.fs_w, M)
+    finv = np.empty(M, np.int32)
+    finv[fperm] = np.arange(M)
     inv = np.empty_like(perm)
     inv[perm] = np.arange(len(perm))  # gather points renumbered into the bucketed order
     return Transport(samples=samples, sample_patch=jnp.asarray(lay.sample_patch, jnp.int32),
                      sample_weight=jnp.asarray(lay.sample_weight), sky=jnp.asarray(lay.sky, jnp.float32),
-                     op=jnp.asarray(operator(rho, lay.F)),
+                     op=jnp.asarray(incident_operator(rho, lay.F)),
                      link_idx=tuple(jnp.asarray(i) for i in idx), link_w=tuple(jnp.asarray(x) for x in w),
                      smooth_idx=jnp.asarray(inv[lay.smooth_idx[perm]].astype(np.int32)),
                      smooth_w=jnp.asarray(lay.smooth_w[perm]),
                      up_idx=jnp.asarray(inv[lay.up_idx.T].astype(np.int32)), up_w=jnp.asarray(lay.up_w.T),
-                     reflectance=jnp.asarray(rho.T, jnp.float32))
+                     reflectance=jnp.asarray(rho.T, jnp.float32),
+                     fs_idx=tuple(jnp.asarray(i) for i in fidx), fs_w=tuple(jnp.asarray(x) for x in fw),
+                     fs_inv=jnp.asarray(finv), sample_direct=bool(sample_direct))
 
 
 # ---------------------------------------------------------------------------------------------

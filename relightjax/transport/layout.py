@@ -33,11 +33,13 @@ class Layout:
     """Host-side result of :func:`build_layout` (geometry only; no lighting, no photo).
 
     Patches ``M``: ``centre (M, 3)``, ``normal (M, 3)``, ``part (M,)``, ``area (M,)`` internal
-    units; ``F (M, M)`` float32 form factors (row: receiver); ``sky (M,)`` patch sky
-    visibility; sub-samples ``S``: ``sample_pos/nrm (S, 3)``, ``sample_tri (S,)``,
+    units; ``F (M, M)`` float32 form factors (row: receiver); ``fs_row, fs_col, fs_w`` the
+    same rays' form factors from patches to sub-samples, sparse (``F`` is their sum over each
+    patch's sub-samples); ``sky (M,)`` patch sky visibility; sub-samples ``S``: ``sample_pos/nrm (S, 3)``, ``sample_tri (S,)``,
     ``sample_patch (S,)``, ``sample_weight (S,)`` (a patch's mean is the sum of its samples' values
-    times their weights). Final gather ``Ng``: ``links (Ng, K)`` patch index per ray (``M`` for
-    escaped), ``gather_sky (Ng,)``, ``smooth_idx/smooth_w (Ng, 9)`` the filter of the gathered values
+    times their weights). Final gather ``Ng``: ``links_sample (Ng, K)`` the sub-sample nearest to
+    each ray's hit (``S`` for escaped), ``links (Ng, K)`` its patch (``M`` for escaped),
+    ``gather_sky (Ng,)``, ``smooth_idx/smooth_w (Ng, 9)`` the filter of the gathered values
     over grid neighbours on the same surface; pixels ``N``: ``up_idx (N, 4)``, ``up_w (N, 4)``,
     ``pixel_patch (N,)`` (-1 background), ``pixel_sky (N,)``."""
 
@@ -53,6 +55,10 @@ class Layout:
     sample_patch: np.ndarray
     sample_weight: np.ndarray
     links: np.ndarray
+    links_sample: np.ndarray
+    fs_row: np.ndarray
+    fs_col: np.ndarray
+    fs_w: np.ndarray
     gather_sky: np.ndarray
     gather_pixel: np.ndarray
     up_idx: np.ndarray
@@ -142,12 +148,25 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     Dd = cosine_directions(sn, r, o.seed + 1).reshape(-1, 3)
     Od = np.repeat(offset_origins(sp, sn), r, 0)
     htri, hloc = tracer(Od, Dd)
-    to = _hits_to_patches(tree, tracer, htri, hloc, Dd, M)
+    # every hit linked to its nearest sub-sample, and through it to that sample's patch: the
+    # patch form factors F and the sub-sample ones Fs (first hop at sub-sample resolution) are
+    # the same rays, so Fs summed over each patch's sub-samples is F
+    S_all = len(sp)
+    stree = cKDTree(_embed(sp, sn, part_t[st]))
+    to_s = _hits_to_patches(stree, tracer, htri, hloc, Dd, S_all)
+    del htri, hloc, Od, Dd
+    to = np.append(a, M)[to_s]
     src = np.repeat(a, r)
+    wr = np.repeat(sample_weight / r, r)
     F = np.zeros((M, M + 1), np.float64)
-    np.add.at(F, (src, to), np.repeat(sample_weight / r, r))
+    np.add.at(F, (src, to), wr)
     sky = F[:, M].copy()
     F = F[:, :M].astype(np.float32)
+    hit = to_s < S_all
+    key, inv = np.unique(src[hit].astype(np.int64) * S_all + to_s[hit], return_inverse=True)
+    fs_row, fs_col = (key // S_all).astype(np.int32), (key % S_all).astype(np.int32)
+    fs_w = np.bincount(inv, wr[hit]).astype(np.float32)
+    del to_s, to, src, wr, hit, key, inv
     tm["form_factors_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -184,7 +203,11 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     Dg = cosine_directions(Nn[g_pix], K, o.seed + 2).reshape(-1, 3)
     Og = np.repeat(offset_origins(P[g_pix], Nn[g_pix]), K, 0)
     gtri, gloc = tracer(Og, Dg)
-    links = _hits_to_patches(tree, tracer, gtri, gloc, Dg, M).reshape(-1, K)
+    # each ray's hit linked to its nearest sub-sample (the frame's last bounce reads the
+    # sub-sample's own direct light: shadows resolved at the sub-sample spacing, not the patch's)
+    links_s = _hits_to_patches(stree, tracer, gtri, gloc, Dg, S_all).reshape(-1, K)
+    del stree
+    links = np.append(a, M)[links_s]
     sm_idx, sm_w = _grid_filter(H, W, s, g_pix, P, Nn, part_px, depth, geom, fx, o.gather_filter)
     gather_sky = np.sum(sm_w * np.mean(links == M, 1)[sm_idx], 1)
     tm["final_gather_s"] = time.perf_counter() - t0
@@ -196,7 +219,8 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     pixel_sky = np.where(valid.reshape(-1), np.sum(up_w * gather_sky[up_idx], 1), 0.0)
     return Layout(smooth_idx=sm_idx.astype(np.int32), smooth_w=sm_w.astype(np.float32),
                   centre=cp, normal=cn, part=part_t[ct], area=area, F=F, sky=sky, sample_pos=sp, sample_nrm=sn,
-                  sample_tri=st, sample_patch=a, sample_weight=sample_weight.astype(np.float32), links=links.astype(np.int32), gather_sky=gather_sky,
+                  sample_tri=st, sample_patch=a, sample_weight=sample_weight.astype(np.float32), links=links.astype(np.int32),
+                  links_sample=links_s.astype(np.int32), fs_row=fs_row, fs_col=fs_col, fs_w=fs_w, gather_sky=gather_sky,
                   gather_pixel=g_pix, up_idx=up_idx.astype(np.int32), up_w=up_w.astype(np.float32),
                   pixel_patch=pixel_patch, pixel_sky=pixel_sky.astype(np.float32), stride=s, timings=tm)
 

@@ -29,7 +29,9 @@ class TransportOptions:
     (from scene.yaml's ``reflectance`` key); ``iterations``: fixed-point rounds of the
     reflectance estimate; ``screen_share``: the share of patches placed by the pixels that see
     a surface instead of by its area; ``gather_filter``: the 3x3 filter of the gathered values
-    over grid neighbours on the same surface; ``seed``: the Monte Carlo seed."""
+    over grid neighbours on the same surface; ``sample_gather``: the final gather reads each
+    patch sub-sample's own direct light for the last bounce (``False``: the patch's mean, which
+    smears shadows smaller than a patch); ``seed``: the Monte Carlo seed."""
 
     patches: int = 0
     patch_samples: int = 8
@@ -42,6 +44,7 @@ class TransportOptions:
     iterations: int = 6
     screen_share: float = 0.5
     gather_filter: bool = True
+    sample_gather: bool = True
     seed: int = 0
 
     def check(self) -> "TransportOptions":

@@ -42,24 +42,25 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
     samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
     if geom.num_triangles >= 256:
         samples = samples.with_index(geom)
-    units_patch = sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), lay.sample_weight, lay.sky,
-                                    geom, lighting,
-                                    bake_options.sun_samples, bake_options.seed, bake_options.shadows)
+    units_patch, units_sample = sample_unit_terms(samples, jnp.asarray(lay.sample_patch, jnp.int32), lay.sample_weight,
+                                                  lay.sky, geom, lighting, bake_options.sun_samples, bake_options.seed,
+                                                  bake_options.shadows, per_sample=True)
     w = light_weights(lighting).astype(np.float64)
     units_px = np.concatenate([lay.pixel_sky[None].astype(np.float64), np.asarray(sun_terms_px, np.float64),
                                np.asarray(point_terms_px, np.float64)])
     Dp = np.einsum("lc,ln->nc", w, units_px)
     Dm = np.einsum("lc,lm->mc", w, units_patch)
+    Ds = np.einsum("lc,ls->sc", w, units_sample) if options.sample_gather else None
     t_direct = time.perf_counter() - t0
     t0 = time.perf_counter()
-    est = estimate(lay, L, ok, Dp, Dm, np.asarray(gb.part).reshape(-1), options)
+    est = estimate(lay, L, ok, Dp, Dm, np.asarray(gb.part).reshape(-1), options, direct_sample=Ds)
     t_est = time.perf_counter() - t0
     if estimate_only:
         return None, lay.pixel_sky, est
     t0 = time.perf_counter()
-    tr = device_transport(lay, est.reflectance, samples)
+    tr = device_transport(lay, est.reflectance, samples, sample_direct=options.sample_gather)
     t_op = time.perf_counter() - t0
-    terms = jnp.stack([indirect_pass(tr, jnp.asarray(np.broadcast_to(u, (3, len(u))), jnp.float32)) for u in units_patch])
+    terms = jnp.stack([indirect_pass(tr, jnp.asarray(np.broadcast_to(u, (3, len(u))), jnp.float32)) for u in units_sample])
     if not bool(jnp.all(jnp.isfinite(terms))):
         raise NumericalError("indirect light came out non-finite")
     info = {"patches": lay.num_patches, "samples": int(len(lay.sample_patch)), "gather_points": int(len(lay.links)),

@@ -33,17 +33,35 @@ class Estimate:
     iterations: int
 
 
-def gather_np(lay: Layout, B: np.ndarray) -> np.ndarray:
-    """Host (numpy) twin of the device gather: patch exitances ``B (M, C)`` -> irradiance per
-    pixel ``(N, C)`` through ``lay``'s links, smoothing and upsampling weights."""
+def gather_np(lay: Layout, B: np.ndarray, per_sample: bool = False) -> np.ndarray:
+    """Host (numpy) twin of the device gather: patch exitances ``B (M, C)`` (or sub-sample
+    exitances ``(S, C)`` with ``per_sample``) -> irradiance per pixel ``(N, C)`` through
+    ``lay``'s links, smoothing and upsampling weights."""
+    if not per_sample:
+        B = B[lay.sample_patch]
     Bz = np.concatenate([B, np.zeros((1, B.shape[1]))], 0)
-    Eg = Bz[lay.links].mean(1)
+    Eg = Bz[lay.links_sample].mean(1)
     Eg = np.einsum("nj,njc->nc", lay.smooth_w, Eg[lay.smooth_idx])
     # tap by tap: the (N, 4, C) float64 temporary of one einsum was 96 MiB at 1 MP
     out = lay.up_w[:, 0, None] * Eg[lay.up_idx[:, 0]]
     for k in range(1, lay.up_idx.shape[1]):
         out += lay.up_w[:, k, None] * Eg[lay.up_idx[:, k]]
     return out
+
+
+def sample_exitance(lay: Layout, B: np.ndarray, D_patch: np.ndarray, D_sample: np.ndarray | None) -> np.ndarray:
+    """Host twin of :meth:`Transport.sample_exitance` for known patch exitances ``B (M, 3)``:
+    ``B_s = B_p (D_s + E_p) / (D_p + E_p)`` with ``E_p = (F B)_p``, which is
+    ``rho_p (D_s + E_p)`` whenever ``B_p = rho_p (D_p + E_p)`` and needs no reflectance (visible
+    patches' exitances are observed). ``D_sample None``: every sub-sample takes its patch's
+    exitance."""
+    if D_sample is None:
+        return B[lay.sample_patch]
+    E = lay.F.astype(np.float64) @ B
+    den = (D_patch + E)[lay.sample_patch]
+    num = D_sample + E[lay.sample_patch]
+    Bp = B[lay.sample_patch]
+    return np.where(den > 0, Bp * num / np.where(den > 0, den, 1.0), Bp)
 
 
 def solve_exitance(rho, F, D, B0=None, tol=1e-7, max_iter=2000):
@@ -109,11 +127,14 @@ def _solve_hidden(rho, F, D, B, hid, tol=1e-7, max_iter=2000):
                          f"(relative change {err:.3g} after {max_iter} sweeps)")
 
 
-def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, options: TransportOptions) -> Estimate:
+def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, options: TransportOptions,
+             direct_sample: np.ndarray | None = None) -> Estimate:
     """Patch reflectances consistent with the photo (inverse radiosity, Yu et al. 1999).
 
     ``photo (N, 3)`` linear, ``reliable (N,)``, ``direct_px (N, 3)`` and ``direct_patch (M, 3)``
-    the direct irradiance (sky included) under the original lighting, ``part_px (N,)``.
+    the direct irradiance (sky included) under the original lighting, ``part_px (N,)``;
+    ``direct_sample (S, 3)`` that of the sub-samples, which the final gather reads
+    (:func:`sample_exitance`; None: the patch-resolution gather).
 
     A patch with reliable pixels is *visible*: its exitance is observed, ``B = pi mean(L)``.
     The exitance of the hidden patches follows from theirs, ``B_h = rho_h (D_h + F_h. B)``.
@@ -130,6 +151,7 @@ def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, opt
     L = np.asarray(photo, np.float64)
     Dp = np.asarray(direct_px, np.float64)
     Dm = np.asarray(direct_patch, np.float64)
+    Ds = None if direct_sample is None else np.asarray(direct_sample, np.float64)
     M = lay.num_patches
     F = lay.F.astype(np.float64)
     pp = lay.pixel_patch
@@ -147,7 +169,7 @@ def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, opt
     clamped = 0
     for it in range(o.iterations):
         B = _solve_hidden(rho, F, Dm, B, hid)
-        E = gather_np(lay, B)
+        E = gather_np(lay, sample_exitance(lay, B, Dm, Ds), per_sample=True)
         den = np.stack([np.bincount(pp[sel], (Dp + E)[sel, c], minlength=M) for c in range(3)], 1)
         ok = vis & np.all(den > 0, 1)
         new = rho.copy()
@@ -175,7 +197,7 @@ def estimate(lay: Layout, photo, reliable, direct_px, direct_patch, part_px, opt
         rho = np.where(hid[:, None] & (it > 0), 0.5 * (rho + new), new)
         vis_final = ok
     B = _solve_hidden(rho, F, Dm, B, hid)
-    E = gather_np(lay, B)
+    E = gather_np(lay, sample_exitance(lay, B, Dm, Ds), per_sample=True)
     Bf, _ = solve_exitance(rho, F, Dm, B0=B)
     res = float(np.max(np.abs(Bf - rho * (Dm + F @ Bf)))) / max(float(np.max(np.abs(Bf))), 1e-30)
     luma = lambda x: x @ np.array([0.2126, 0.7152, 0.0722])
@@ -203,6 +225,22 @@ def operator(rho: np.ndarray, F: np.ndarray) -> np.ndarray:
         if not np.all(np.isfinite(inv)):
             raise NumericalError("the indirect-light operator is not finite (singular transfer)")
         out[c] = (inv * rho[None, :, c]).astype(np.float32)
+    return out
+
+
+def incident_operator(rho: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``(3, M, M)`` float32 ``F (I - diag(rho_c) F)^-1 diag(rho_c)``: multi-bounce indirect
+    irradiance of the patches per unit direct irradiance."""
+    M = F.shape[0]
+    out = np.empty((3, M, M), np.float32)
+    I = np.eye(M, dtype=np.float64)
+    F64 = F.astype(np.float64)
+    for c in range(3):
+        inv = np.linalg.inv(I - rho[:, c, None] * F64)
+        if not np.all(np.isfinite(inv)):
+            raise NumericalError("the indirect-light operator is not finite (singular transfer)")
+        out[c] = (F64 @ (inv * rho[None, :, c])).astype(np.float32)
+        del inv
     return out
 
 
