@@ -16,11 +16,12 @@ packets cut by geometry instead of by screen position). Also the per-frame light
 
 ``--light point``: the shadow test toward the point light of ``relightjax.bench.point_added``
 (``irradiance.point_term``, jitted) instead of the moved sun; ``+wl`` / ``+batch`` then switch
-``accel.WORKLIST_POINT`` (the point lights' work list, the default, or their batched packets);
-the pair counts are the sun's and are left out.
+``accel.WORKLIST_POINT`` (the point lights' work list, the default, or their batched packets)
+and ``+nocc`` turns their closed-part cull off (``accel.POINT_CLOSED_CULL``: ``16:0+batch+nocc``
+is the query before both); the pair counts are the sun's and are left out.
 
     python benchmarks/packets.py [--synthetic 5x5] [--scale-mp 0.3] [--variants 16:0,16:2,8:0] [--json out.json]
-    python benchmarks/packets.py --light point --variants 16:0+wl,16:0+batch [--synthetic 8x3 --scale-mp 1]
+    python benchmarks/packets.py --light point --variants 16:0+wl,16:0+batch,16:0+batch+nocc [--synthetic 8x3 --scale-mp 1]
 """
 
 from __future__ import annotations
@@ -109,12 +110,14 @@ def pair_tests(index, d) -> dict:
             "triangle_culled_tests_per_active_sample": tris * P / max(nact, 1)}
 
 
-def switched_sun_term(flag: str, value: bool = True, term=sun_term):
+def switched_sun_term(flag: str | dict, value: bool = True, term=sun_term):
     """``sun_term`` (or ``term``: ``point_term``) traced with the accel switch ``flag`` set to
-    ``value`` (``RESORT``, ``EARLY_EXIT``, ``WORKLIST``, ``WORKLIST_POINT``; ``EARLY_EXIT`` also
-    turns ``WORKLIST`` off, which ignores it), to be jitted on its own: traced once, at its first
-    call, which happens inside the switch."""
-    flags = {flag: value, **({"WORKLIST": False} if flag == "EARLY_EXIT" else {})}
+    ``value`` (``RESORT``, ``EARLY_EXIT``, ``WORKLIST``, ``WORKLIST_POINT``, ``POINT_CLOSED_CULL``,
+    or a dict of switches; ``EARLY_EXIT`` also turns ``WORKLIST`` off, which ignores it), to be
+    jitted on its own: traced once, at its first call, which happens inside the switch."""
+    flags = dict(flag) if isinstance(flag, dict) else {flag: value}
+    if flags.get("EARLY_EXIT"):
+        flags["WORKLIST"] = False
 
     def f(surf, d, geom):
         old = {k: getattr(accel, k) for k in flags}
@@ -144,7 +147,7 @@ def configure(name: str, d_frame, d_base) -> None:
     ``light`` (light-space Morton toward the frame's own sun: what a per-frame re-sort would
     give, without the sort's cost), ``light0`` (toward the scene's original sun: an order cached
     for another direction, here the moved sun's 20 degrees off)."""
-    name = name.removesuffix("+exit").removesuffix("+wl").removesuffix("+batch")
+    name = name.split("+")[0]
     name, _, pt = name.partition("@")
     accel.PT, accel.SPLIT_LEVELS, accel.IMAGE_PACKETS, accel.LIGHT_DIR = int(pt or 16), 0, "tiles", None
     if name == "morton":
@@ -173,7 +176,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", default="16:0,morton,light,light0,16:2,8:0",
                     help="PT:LEVELS, morton, light, light0, comma-separated (first: reference); a suffix "
                          "+exit (accel.EARLY_EXIT), +wl / +batch (accel.WORKLIST on / off: the flat pair list, "
-                         "the default for suns, or the batched packets) switches the query")
+                         "the default for suns, or the batched packets; WORKLIST_POINT with --light point), "
+                         "+nocc (accel.POINT_CLOSED_CULL off) switch the query (several: 16:0+batch+nocc)")
     ap.add_argument("--light", choices=("sun", "point"), default="sun",
                     help="the moved sun (default) or bench.point_added's point light")
     ap.add_argument("--json", default=None)
@@ -188,12 +192,15 @@ def main(argv=None) -> int:
     if point:  # the light of the frames' point_added case, in the internal frame
         d = point_light_internal(geom, point_added(scene.lighting, scene), -1)
     term, wl = (point_term, "WORKLIST_POINT") if point else (sun_term, "WORKLIST")
-    sj = jax.jit(term)
-    fns = {L: jax.jit(switched_sun_term("RESORT")) if L.startswith("resort")
-           else jax.jit(switched_sun_term("EARLY_EXIT")) if L.endswith("+exit")
-           else jax.jit(switched_sun_term(wl, True, term)) if L.endswith("+wl")
-           else jax.jit(switched_sun_term(wl, False, term)) if L.endswith("+batch") else sj
-           for L in args.variants.split(",")}
+    suffix = {"wl": {wl: True}, "batch": {wl: False}, "exit": {"EARLY_EXIT": True}, "nocc": {"POINT_CLOSED_CULL": False}}
+
+    def switches(L):
+        flags = {"RESORT": True} if L.startswith("resort") else {}
+        for x in L.split("+")[1:]:
+            flags.update(suffix[x])
+        return flags
+
+    fns = {L: jax.jit(switched_sun_term(switches(L), term=term)) for L in args.variants.split(",")}
     surfs, ref, work = {}, None, {}
     levels = args.variants.split(",")
     old = accel.PT, accel.SPLIT_LEVELS, accel.IMAGE_PACKETS, accel.LIGHT_DIR

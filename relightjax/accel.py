@@ -50,7 +50,13 @@ from jaxtyping import Array, Bool, Float, Int
 from .geometry import Geometry
 from .lightspace import light_order, relayout
 from .shadow import cone_hit, directional_hit, orthonormal_basis
-from .worklist import cone_pass, occluded_pairs, occluded_pairs_point
+from .worklist import (
+    closed_keep,
+    cone_pass,
+    live_spheres,
+    occluded_pairs,
+    occluded_pairs_point,
+)
 
 TB = 16  # triangles per block
 SB = 16  # blocks per superblock
@@ -64,6 +70,7 @@ IMAGE_PACKETS = "tiles"  # image packets: "tiles" (PT x PT screen tiles) or "mor
 LIGHT_DIR = None  # a unit direction: image packets in light-space Morton order toward it (lightspace.py)
 EARLY_EXIT = False  # a packet's block loops stop once all its active samples are occluded
 RESORT = False  # sun queries re-form the packets in light space per frame (lightspace.relayout; measured slower)
+POINT_CLOSED_CULL = True  # point lights: closed parts keep the faces a segment can cross last (worklist.closed_keep)
 WORKLIST_POINT = True  # point-light queries through the same work list (worklist.py; measured: see docs/performance.md)
 WORKLIST = True  # sun queries test a flat (packet, block) work list in fixed chunks (worklist.py; measured 0.56-0.71x the time)
 
@@ -73,7 +80,8 @@ class ShadowIndex(eqx.Module):
 
     Blocks: ``bv (3, 3, NB, TB)`` corners (corner, xyz), ``bn (3, NB, TB)`` unit normals,
     ``bw (NB, TB)`` plane offsets, ``bid (NB, TB)`` original triangle ids (-1: padding),
-    ``bcull (NB, TB)`` +1/-1: keep only if ``+-n.d > 0`` (closed parts), 0: always keep.
+    ``bcull (NB, TB)`` +1/-1: keep only if ``+-n.d > 0`` (closed parts), 0: always keep,
+    ``bpart (NB, TB)`` closed-part number (-1: open or padding).
     Packets: ``ppos, pnrm (3, NP, P)``, ``pown (NP, P)`` own triangle, ``pvalid (NP, P)``,
     ``inv (N,)`` the flat packet slot of each original sample. Bounding spheres (centre xyz,
     radius) of the blocks ``bsph``, superblocks ``ssph`` and packets' valid samples ``psph``
@@ -85,6 +93,7 @@ class ShadowIndex(eqx.Module):
     bw: Float[Array, "NB TB"]
     bid: Int[Array, "NB TB"]
     bcull: Float[Array, "NB TB"]
+    bpart: Int[Array, "NB TB"]
     ppos: Float[Array, "3 NP P"]
     pnrm: Float[Array, "3 NP P"]
     pown: Int[Array, "NP P"]
@@ -141,6 +150,9 @@ def _blocks(geom: Geometry, cull: bool):
     bw = np.where(real, np.asarray(geom.plane)[safe], -1.0).astype(np.float32)
     orient = np.asarray(geom.orient) if cull else np.zeros(T, np.float32)
     bcull = np.where(real, orient[safe], 0.0).astype(np.float32)
+    closed = bcull != 0  # closed parts numbered 0, 1, ... (-1: open or padding)
+    bpart = np.full(ids.size, -1, np.int32)
+    bpart[closed] = np.unique(np.asarray(geom.part)[safe[closed]], return_inverse=True)[1].reshape(-1)
     bv = bv.transpose(0, 2, 1).reshape(3, 3, NB, TB)
     realb = real.reshape(NB, TB)
     corners = bv.transpose(2, 3, 0, 1).reshape(NB, TB * 3, 3)  # (NB, TB*3, xyz)
@@ -148,7 +160,7 @@ def _blocks(geom: Geometry, cull: bool):
     bsph = _spheres(corners, cmask)
     ssph = _spheres(corners.reshape(NB // SB, SB * TB * 3, 3), cmask.reshape(NB // SB, -1))
     return (bv, bn.T.reshape(3, NB, TB), bw.reshape(NB, TB), np.where(real, ids, -1).astype(np.int32).reshape(NB, TB),
-            bcull.reshape(NB, TB), bsph, ssph)
+            bcull.reshape(NB, TB), bsph, ssph, bpart.reshape(NB, TB))
 
 
 def _spheres(pts: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -226,7 +238,7 @@ def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull
     ``shape (H, W)``: the samples are an image in row-major order (packets become screen
     tiles, much tighter than runs of a row). ``cull_closed``: use the closed-part cull.
     """
-    bv, bn, bw, bid, bcull, bsph, ssph = _blocks(geom, cull_closed)
+    bv, bn, bw, bid, bcull, bsph, ssph, bpart = _blocks(geom, cull_closed)
     N = surf.size
     order, P = _packet_order(N, shape, np.asarray(surf.position), np.asarray(surf.normal), np.asarray(surf.valid))
     real = order >= 0
@@ -241,7 +253,7 @@ def build_index(surf, geom: Geometry, shape: tuple[int, int] | None = None, cull
     psph = _spheres(pos.T.reshape(NP, P, 3), valid.reshape(NP, P))
     j = jnp.asarray
     return ShadowIndex(bv=j(bv), bn=j(bn), bw=j(bw), bid=j(bid), bcull=j(bcull), bsph=j(bsph), ssph=j(ssph),
-                       psph=j(psph),
+                       psph=j(psph), bpart=j(bpart),
                        ppos=j(pos.reshape(3, NP, P).astype(np.float32)),
                        pnrm=j(nrm.reshape(3, NP, P).astype(np.float32)),
                        pown=j(own.reshape(NP, P).astype(np.int32)), pvalid=j(valid.reshape(NP, P)),
@@ -413,15 +425,17 @@ def _unsort(rows_sorted, order, inv):
     return rows_sorted.reshape(-1)[rank[inv // P] * P + inv % P]
 
 
-def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"], *,
-                                  worklist: bool | None = None) -> Bool[Array, " N"]:
+def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"], *, worklist: bool | None = None,
+                                  closed_cull: bool | None = None) -> Bool[Array, " N"]:
     """:func:`~relightjax.shadow.occluded_toward_point_soa` of the indexed samples toward the
     point ``light`` (internal frame), in the samples' original order. Samples facing away from
     the light and invalid ones are reported unoccluded (callers weight by ``max(0, n.l)``).
 
     Culls: a block is tested by a packet only if its bounding sphere meets the cone from the
-    light around the packet's bounding sphere, nearer than the packet's farthest point; the
-    closed-part cull is not used (it would need to know whether the light is inside a part).
+    light around the packet's bounding sphere, nearer than the packet's farthest point;
+    ``closed_cull`` (static; None: :data:`POINT_CLOSED_CULL`): closed parts keep only the faces a
+    segment can cross last before the light (:func:`~relightjax.worklist.closed_keep`), and the
+    block and superblock spheres shrink to the triangles kept.
     ``worklist`` (static; None: :data:`WORKLIST_POINT`): the candidate pairs as one flat list
     (:func:`~relightjax.worklist.occluded_pairs_point`), else packets in vmapped batches.
     """
@@ -441,6 +455,10 @@ def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"], 
     E = E * sgn[None, None]
     ok = (vol != 0) & (index.bid >= 0)
     sl = index.bn[0] * Lp[0] + index.bn[1] * Lp[1] + index.bn[2] * Lp[2] - index.bw
+    bsph, ssph = index.bsph, index.ssph
+    if POINT_CLOSED_CULL if closed_cull is None else closed_cull:
+        ok = ok & closed_keep(V, index.bcull, index.bpart, sl, Lp)
+        bsph, ssph = live_spheres(V, ok, bsph, BOX_SLACK), live_spheres(V, ok, ssph, BOX_SLACK)
     sg = jnp.where(ok & (sl != 0), -jnp.sign(sl), 0.0)
     nx, ny, nz = index.bn[0] * sg, index.bn[1] * sg, index.bn[2] * sg
     w = jnp.where(ok & (sl != 0), index.bw * sg, 1.0)
@@ -463,10 +481,10 @@ def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"], 
     cos_a = jnp.where(inside, -1.0, jnp.sqrt(1.0 - sin_a * sin_a))
     sin_a = jnp.where(inside, 0.0, sin_a)
     dmax = Dp + rp
-    msb_all = jax.vmap(lambda a, ca, sa, dm: cone_pass(index.ssph, Lp, a, ca, sa, dm))(a_all.T, cos_a, sin_a, dmax)
+    msb_all = jax.vmap(lambda a, ca, sa, dm: cone_pass(ssph, Lp, a, ca, sa, dm))(a_all.T, cos_a, sin_a, dmax)
     msb_all = msb_all & (rp >= 0)[:, None] & jnp.any(act, 1)[:, None]
     if WORKLIST_POINT if worklist is None else worklist:
-        occ = occluded_pairs_point(msb_all, index.bsph, Lp, (a_all, cos_a, sin_a, dmax), coef, tid,
+        occ = occluded_pairs_point(msb_all, bsph, Lp, (a_all, cos_a, sin_a, dmax), coef, tid,
                                    jnp.stack([Dx, Dy, Dz]), P3, index.pown, act)
         return occ.reshape(-1)[index.inv]
     nsb_all = jnp.sum(msb_all, 1)
@@ -481,7 +499,7 @@ def occluded_toward_point_indexed(index: ShadowIndex, light: Float[Array, "3"], 
 
         def sbody(k, occ):
             base = sidx[k] * SB
-            bs = jax.lax.dynamic_slice(index.bsph, (0, base), (4, SB))
+            bs = jax.lax.dynamic_slice(bsph, (0, base), (4, SB))
             mb = cone_pass(bs, Lp, a, ca, sa, dm)
             bidx = jnp.nonzero(mb, size=SB, fill_value=0)[0] + base
 

@@ -157,3 +157,39 @@ def occluded_pairs_point(msb: Bool[Array, "NP NS"], bsph: Float[Array, "4 NB"], 
         return hit
 
     return pair_occlusion(msb, tid.shape[0] // msb.shape[1], block_ok, pair_hit, act, cap=cap, chunk=chunk)
+
+
+def closed_keep(bv: Float[Array, "3 3 NB TB"], bcull: Float[Array, "NB TB"], bpart: Int[Array, "NB TB"],
+                sl: Float[Array, "NB TB"], light: Float[Array, " 3"]) -> Bool[Array, "NB TB"]:
+    """The closed-part cull for a point light: which triangle slots can be a segment's last
+    crossing of its closed part before the light. ``bcull`` +1/-1 (closed part wound outward /
+    inward, 0: open), ``bpart`` the slots' closed-part numbers (-1: open or padding), ``sl = n.L -
+    w`` the light's side of each plane. The light's winding number in each closed part (the sum
+    of the triangles' signed solid angles, Van Oosterom and Strackee, over 4 pi): near 0 (outside)
+    the segment leaves the part last, through a face whose outward normal faces the light; near 1
+    (inside) it enters last, through one facing away; anything else (self-intersecting, the light
+    on the surface): every triangle of the part is kept."""
+    a, b, c = (bv[k] - light[:, None, None] for k in range(3))  # (3 xyz, NB, TB)
+    dot = lambda u, v: u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    la, lb, lc = (jnp.sqrt(dot(u, u)) for u in (a, b, c))
+    bxc = jnp.stack([b[1] * c[2] - b[2] * c[1], b[2] * c[0] - b[0] * c[2], b[0] * c[1] - b[1] * c[0]])
+    omega = 2.0 * jnp.arctan2(dot(a, bxc), la * lb * lc + dot(a, b) * lc + dot(a, c) * lb + dot(b, c) * la)
+    n = bpart.size + 1
+    seg = jnp.where(bpart >= 0, bpart, n - 1).reshape(-1)
+    wind = jax.ops.segment_sum(jnp.where(bpart >= 0, omega * bcull, 0.0).reshape(-1), seg, n) / (4 * jnp.pi)
+    w = wind[seg].reshape(bpart.shape)
+    mode = jnp.where(jnp.abs(w) < 0.25, 1.0, jnp.where(jnp.abs(w - 1) < 0.25, -1.0, 0.0))
+    return (bpart < 0) | (mode * bcull * sl >= 0)
+
+
+def live_spheres(bv: Float[Array, "3 3 NB TB"], live: Bool[Array, "NB TB"], sph: Float[Array, "4 G"],
+                 slack: float) -> Float[Array, "4 G"]:
+    """``sph`` (the static bounding spheres of groups of ``NB / G`` blocks) shrunk to the corners
+    of the ``live`` triangles (same centres; radius -1 where none is live, never larger)."""
+    G = sph.shape[1]
+    c = sph[:3].reshape(3, G, 1)
+    d2 = sum((bv[:, k].reshape(3, G, -1) - c[k][None]) ** 2 for k in range(3))  # (3 corners, G, m)
+    m = jnp.broadcast_to(live.reshape(1, G, -1), d2.shape)
+    r = jnp.sqrt(jnp.max(jnp.where(m, d2, 0.0), axis=(0, 2))) * (1 + 1e-6) + slack
+    r = jnp.where(jnp.any(live.reshape(G, -1), 1), jnp.minimum(r, sph[3]), -1.0)
+    return jnp.concatenate([sph[:3], r[None]])

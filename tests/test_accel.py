@@ -392,3 +392,46 @@ def test_point_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monk
         np.testing.assert_array_equal(occ, batched, err_msg=f"cap {cap}, chunk {chunk}")
     assert accel.WORKLIST_POINT  # the default: point_term through the index is brute force's
     np.testing.assert_array_equal(np.asarray(_point(tiles, L, geom)), np.asarray(_point(surf, L, geom)))
+
+
+@pytest.mark.parametrize("inward", [False, True])
+def test_point_closed_cull_in_a_closed_room_equals_brute_force(inward):
+    """The point lights' closed-part cull (accel.POINT_CLOSED_CULL, worklist.closed_keep) keeps the
+    faces a segment can cross last before the light, from the light's winding number in each
+    closed part: a closed room (either winding) with a closed sphere in it, the camera inside,
+    lights in the room (the sphere casts a shadow), inside the sphere and outside the room (all
+    in shadow): bit for bit brute force, work list and batched, and it culls what it should (the
+    far half of a convex part seen from outside, nothing from inside)."""
+    import functools
+
+    from relightjax.accel import occluded_toward_point_indexed
+    from relightjax.shadow import occluded_toward_point_soa
+    from relightjax.worklist import closed_keep
+
+    rv, rf = box([-3, -3, 0], [3, 3, 3])
+    rf = rf[:, ::-1] if inward else rf
+    sub = trimesh.creation.icosphere(subdivisions=3, radius=0.6)
+    V, F, P = concat((rv, rf), (np.asarray(sub.vertices) + [0.5, 0.5, 1.0], np.asarray(sub.faces)))
+    geom = prepare_geometry(V, F, P)
+    gb = rasterize(geom, look_at_camera([-2.5, -2.5, 2.5], [1, 1, 0.5], 96, 72, 60.0))
+    surf = surface_from_gbuffer(gb)
+    idx = surf.with_index(geom, gb.shape, force=True).index
+    brute = jax.jit(occluded_toward_point_soa)
+    ind = {(wl, cc): jax.jit(functools.partial(occluded_toward_point_indexed, worklist=wl, closed_cull=cc))
+           for wl in (True, False) for cc in (True, False)}
+    part = np.asarray(P)[np.where(np.asarray(idx.bid) >= 0, np.asarray(idx.bid), 0)]
+    real = np.asarray(idx.bid) >= 0
+    for lw, where in (([1.6, 1.7, 1.2], "room"), ([0.5, 0.5, 1.0], "sphere"), ([9.0, 7.0, 5.0], "outside")):
+        L = jnp.asarray(geom.to_internal(np.asarray(lw)))
+        p = np.asarray(surf.position)
+        active = np.asarray(surf.valid) & (np.einsum("kn,kn->n", np.asarray(surf.normal), p - np.asarray(L)[:, None]) < 0)
+        b = np.asarray(brute(surf.position, L, geom, surf.tri))
+        assert b[active].sum() > 20 and ((~b[active]).sum() > 20) == (where == "room"), where
+        for k, f in ind.items():
+            np.testing.assert_array_equal(np.asarray(f(idx, L))[active], b[active], err_msg=f"{where}, {k}")
+        sl = np.einsum("knt,k->nt", np.asarray(idx.bn), np.asarray(L)) - np.asarray(idx.bw)
+        keep = np.asarray(closed_keep(idx.bv, idx.bcull, idx.bpart, jnp.asarray(sl), L))
+        # from outside a closed part its light-facing half stays; from inside, all of it (convex)
+        kept_sphere, kept_room = keep[real & (part == 1)].mean(), keep[real & (part == 0)].mean()
+        assert (kept_sphere == 1) if where == "sphere" else (0.3 < kept_sphere < 0.7), (where, kept_sphere)
+        assert (kept_room == 0.5) if where == "outside" else (kept_room == 1), (where, kept_room)
