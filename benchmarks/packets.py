@@ -17,11 +17,12 @@ packets cut by geometry instead of by screen position). Also the per-frame light
 ``--light point``: the shadow test toward the point light of ``relightjax.bench.point_added``
 (``irradiance.point_term``, jitted) instead of the moved sun; ``+wl`` / ``+batch`` then switch
 ``accel.WORKLIST_POINT`` (the point lights' work list, the default, or their batched packets)
-and ``+nocc`` turns their closed-part cull off (``accel.POINT_CLOSED_CULL``: ``16:0+batch+nocc``
-is the query before both); the pair counts are the sun's and are left out.
+and ``+cc`` / ``+nocc`` turn their closed-part cull on / off (``accel.POINT_CLOSED_CULL``, off by
+default: its results are counted against the first variant's, not asserted equal); the pair
+counts are the sun's and are left out.
 
     python benchmarks/packets.py [--synthetic 5x5] [--scale-mp 0.3] [--variants 16:0,16:2,8:0] [--json out.json]
-    python benchmarks/packets.py --light point --variants 16:0+wl,16:0+batch,16:0+batch+nocc [--synthetic 8x3 --scale-mp 1]
+    python benchmarks/packets.py --light point --variants 16:0+wl,16:0+batch,16:0+wl+cc [--synthetic 8x3 --scale-mp 1]
 """
 
 from __future__ import annotations
@@ -177,7 +178,7 @@ def main(argv=None) -> int:
                     help="PT:LEVELS, morton, light, light0, comma-separated (first: reference); a suffix "
                          "+exit (accel.EARLY_EXIT), +wl / +batch (accel.WORKLIST on / off: the flat pair list, "
                          "the default for suns, or the batched packets; WORKLIST_POINT with --light point), "
-                         "+nocc (accel.POINT_CLOSED_CULL off) switch the query (several: 16:0+batch+nocc)")
+                         "+cc / +nocc (accel.POINT_CLOSED_CULL on / off) switch the query (several: 16:0+batch+cc)")
     ap.add_argument("--light", choices=("sun", "point"), default="sun",
                     help="the moved sun (default) or bench.point_added's point light")
     ap.add_argument("--json", default=None)
@@ -192,7 +193,8 @@ def main(argv=None) -> int:
     if point:  # the light of the frames' point_added case, in the internal frame
         d = point_light_internal(geom, point_added(scene.lighting, scene), -1)
     term, wl = (point_term, "WORKLIST_POINT") if point else (sun_term, "WORKLIST")
-    suffix = {"wl": {wl: True}, "batch": {wl: False}, "exit": {"EARLY_EXIT": True}, "nocc": {"POINT_CLOSED_CULL": False}}
+    suffix = {"wl": {wl: True}, "batch": {wl: False}, "exit": {"EARLY_EXIT": True},
+              "cc": {"POINT_CLOSED_CULL": True}, "nocc": {"POINT_CLOSED_CULL": False}}
 
     def switches(L):
         flags = {"RESORT": True} if L.startswith("resort") else {}
@@ -210,6 +212,10 @@ def main(argv=None) -> int:
             surfs[L] = surface_from_gbuffer(gb, geom, index=True)
             got = np.asarray(fns[L](surfs[L], d, geom))
             ref = got if ref is None else ref
+            if "+cc" in L:  # not brute force's bits at the terminator: counted, not asserted
+                work[L] = {"samples_differing_from_first": int(np.sum(got != ref))}
+                log(f"  {L}: {work[L]['samples_differing_from_first']} samples differ from {levels[0]}")
+                continue
             assert np.array_equal(got, ref), f"variant {L} differs from {levels[0]}"
             work[L] = {} if point else pair_tests(resorted(surfs[L].index, d) if L.startswith("resort")
                                                   else surfs[L].index, d)
@@ -241,7 +247,7 @@ def main(argv=None) -> int:
             f"({np.median(times[L]) / t0:.2f}x {levels[0]}), min {np.min(mins[L]):.1f} ms "
             f"({np.min(mins[L]) / m0:.2f}x), CPU {np.median(cpus[L]):.1f} ms a call "
             f"({np.median(cpus[L]) / np.median(cpus[levels[0]]):.2f}x)"
-            + (f"; {work[L]['tests_per_active_sample']:.0f} tests per active sample" if work[L] else ""))
+            + (f"; {work[L]['tests_per_active_sample']:.0f} tests per active sample" if "tests_per_active_sample" in work[L] else ""))
     key = jnp.asarray(np.random.default_rng(0).integers(0, 2**30, surfs[levels[0]].size).astype(np.int32))
     srt = jax.jit(jnp.argsort)
     out["argsort_ms"] = time_calls(lambda: srt(key), args.frames)["median_ms"]

@@ -70,7 +70,8 @@ IMAGE_PACKETS = "tiles"  # image packets: "tiles" (PT x PT screen tiles) or "mor
 LIGHT_DIR = None  # a unit direction: image packets in light-space Morton order toward it (lightspace.py)
 EARLY_EXIT = False  # a packet's block loops stop once all its active samples are occluded
 RESORT = False  # sun queries re-form the packets in light space per frame (lightspace.relayout; measured slower)
-POINT_CLOSED_CULL = True  # point lights: closed parts keep the faces a segment can cross last (worklist.closed_keep)
+POINT_CLOSED_CULL = False  # point lights: closed parts keep the faces a segment can cross last (worklist.closed_keep;
+# 0.7-0.8x the time, but brute force's rounding self-shadows at the terminator differ: docs/performance.md)
 WORKLIST_POINT = True  # point-light queries through the same work list (worklist.py; measured: see docs/performance.md)
 WORKLIST = True  # sun queries test a flat (packet, block) work list in fixed chunks (worklist.py; measured 0.56-0.71x the time)
 

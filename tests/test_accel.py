@@ -396,7 +396,9 @@ def test_point_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monk
 
 @pytest.mark.parametrize("inward", [False, True])
 def test_point_closed_cull_in_a_closed_room_equals_brute_force(inward):
-    """The point lights' closed-part cull (accel.POINT_CLOSED_CULL, worklist.closed_keep) keeps the
+    """The point lights' closed-part cull (accel.POINT_CLOSED_CULL, off by default: on the 102k
+    spheres 2 of 540k samples at the terminator differ, where brute force's rounding lets the
+    segment hit the back face next to its own triangle; docs/performance.md) keeps the
     faces a segment can cross last before the light, from the light's winding number in each
     closed part: a closed room (either winding) with a closed sphere in it, the camera inside,
     lights in the room (the sphere casts a shadow), inside the sphere and outside the room (all
