@@ -228,30 +228,40 @@ def _unit_direct(geom, lay, lighting, opts):
 
 
 def test_subsample_first_hop_identities(world):
-    """The sub-sample model's identities: the sparse form factors Fs summed over each patch's
-    sub-samples are F (the same rays); with a direct light that is constant over each patch it
-    is the patch model exactly; and its indirect irradiance solves (I - F rho) E = Fs (rho D_s)."""
+    """The sub-sample model's identities: the form-factor rays of a patch's sub-samples, grouped
+    by the patch they hit, are F; with a direct light that is constant over each patch the model
+    is the patch model exactly; and past the first hop its indirect irradiance E solves
+    (I - F rho) E = E1 at the patches."""
     geom, gb, lay, opts, *_ = world
     M = lay.num_patches
-    Fp = np.zeros((M, M))
-    np.add.at(Fp, (lay.fs_row, lay.sample_patch[lay.fs_col]), lay.fs_w)
-    np.testing.assert_allclose(Fp, lay.F, atol=1e-6)
+    r = lay.ray_sample.shape[1]
+    Fp = np.zeros((M, M + 1))
+    src = np.repeat(lay.sample_patch, r)
+    np.add.at(Fp, (src, np.append(lay.sample_patch, M)[lay.ray_sample.reshape(-1)]),
+              np.repeat(lay.sample_weight / r, r))
+    np.testing.assert_allclose(Fp[:, :M], lay.F, atol=1e-6)
+    np.testing.assert_allclose(Fp[:, M], lay.sky, atol=1e-6)
     R = np.array([RHO[int(p)] for p in lay.part])
     fine, coarse = tp.device_transport(lay, R), tp.device_transport(lay, R, sample_direct=False)
     Ds, Dp = _unit_direct(geom, lay, LN, opts)
     flat = jnp.asarray(Dp[:, lay.sample_patch], jnp.float32)
-    np.testing.assert_allclose(np.asarray(fine.sample_exitance(flat)), np.asarray(coarse.sample_exitance(flat)),
-                               rtol=2e-5, atol=1e-6)
+    # the first hop at each sub-sample differs from the patch's, but not in the patch mean
+    np.testing.assert_allclose(np.asarray(fine.patch_mean(fine.sample_exitance(flat))),
+                               np.asarray(fine.patch_mean(coarse.sample_exitance(flat))), rtol=1e-4, atol=1e-6)
     Bs = np.asarray(fine.sample_exitance(jnp.asarray(Ds, jnp.float32)), np.float64).T  # (S, 3)
     rs = R[lay.sample_patch]
-    Es = Bs / rs - Ds.T  # every sub-sample of a patch carries the patch's E
-    Ep = np.zeros((M, 3))
-    Ep[lay.sample_patch] = Es
-    np.testing.assert_allclose(Es, Ep[lay.sample_patch], rtol=1e-4, atol=1e-6)
-    E1 = np.zeros((M, 3))
-    np.add.at(E1, lay.fs_row, lay.fs_w[:, None] * (rs * Ds.T)[lay.fs_col])
-    res = Ep - lay.F.astype(np.float64) @ (R * Ep) - E1
-    assert np.abs(res).max() < 1e-4 * np.abs(Ep).max()
+    Es = Bs / rs - Ds.T
+    Xt = np.concatenate([rs * Ds.T, np.zeros((1, 3))])
+    E1s = Xt[lay.ray_sample].mean(1)
+    rest = Es - E1s  # the later bounces: one value per patch
+    restp = np.zeros((M, 3))
+    restp[lay.sample_patch] = rest
+    np.testing.assert_allclose(rest, restp[lay.sample_patch], rtol=1e-4, atol=1e-6)
+    w = lay.sample_weight.astype(np.float64)[:, None]
+    E1p = np.zeros((M, 3))
+    np.add.at(E1p, lay.sample_patch, w * E1s)
+    res = restp - lay.F.astype(np.float64) @ (R * (E1p + restp))
+    assert np.abs(res).max() < 1e-4 * np.abs(E1p + restp).max()
     # and the sub-samples' direct light matters: a shadow inside a patch changes the result
     assert np.abs(np.asarray(fine.indirect(jnp.asarray(Ds, jnp.float32)))
                   - np.asarray(coarse.indirect(jnp.asarray(Ds, jnp.float32)))).max() > 1e-3
@@ -260,9 +270,10 @@ def test_subsample_first_hop_identities(world):
 def test_subsample_model_converges_faster_in_the_patch_count():
     """Indirect light under a new sun and a point lamp on few, large patches (48 on this scene,
     a patch ~0.7 m across, the sun's shadows smaller), against the same physics on 768 patches:
-    reading each sub-sample's own direct light for the first and the last bounce halves the
-    error of the patch-mean model (measured 0.049 against 0.100 relative RMS; the reference's
-    own Monte Carlo error is ~0.01)."""
+    reading each sub-sample's own direct light for the first hop and the last bounce cuts the
+    error of the patch-mean model to a third (measured 0.033 against 0.100 relative RMS). All
+    three share the gather rays (same seed), so their common Monte Carlo noise cancels (with
+    another seed the 768-patch reference itself moves by 0.059) and what is compared is the model."""
     V, F, P, cam = l_scene()
 
     def indirect(o, sample_direct):
@@ -278,7 +289,7 @@ def test_subsample_model_converges_faster_in_the_patch_count():
     for sd in (False, True):
         e, _ = indirect(coarse, sd)
         err[sd] = float(np.sqrt(np.mean((e[valid] - ref[valid]) ** 2) / np.mean(ref[valid] ** 2)))
-    assert err[True] < 0.7 * err[False] and err[True] < 0.07, err
+    assert err[True] < 0.6 * err[False] and err[True] < 0.06, err
 
 
 def test_reflectance_recovered_and_energy_conserved(world):

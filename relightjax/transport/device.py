@@ -33,10 +33,10 @@ class Transport(eqx.Module):
     sorted by how many sub-samples their rays hit, so a point pays for what it hit, not for
     ``K``); ``smooth_idx/smooth_w (Ng, 9)`` the grid filter; ``up_idx (4, N)``, ``up_w (4, N)``
     pixel interpolation; ``reflectance (3, M)`` the patches' estimated reflectance;
-    ``fs_idx``, ``fs_w``, ``fs_inv``: the sparse patch <- sub-sample form factors ``Fs``
-    (:func:`compress_rows` buckets; ``fs_inv`` maps a patch to its row of the bucketed order);
-    ``sample_direct``: the first and the last bounce read each sub-sample's own direct light
-    (``True``) or the patch means (``False``, the patch-resolution model, kept for comparison)."""
+    ``ray_sample (S, r)``: the sub-sample each form-factor ray of a sub-sample hits (``S``:
+    escaped); ``sample_direct``: the first hop and the last bounce at sub-sample resolution
+    (``True``) or from the patch means (``False``, the patch-resolution model, kept for
+    comparison)."""
 
     samples: Surface
     sample_patch: Int[Array, " S"]
@@ -50,9 +50,7 @@ class Transport(eqx.Module):
     up_idx: Int[Array, "4 N"]
     up_w: Float[Array, "4 N"]
     reflectance: Float[Array, "3 M"]
-    fs_idx: tuple = ()
-    fs_w: tuple = ()
-    fs_inv: Int[Array, " M"] | None = None
+    ray_sample: Int[Array, "S r"] | None = None
     sample_direct: bool = eqx.field(static=True, default=True)
 
     @property
@@ -95,23 +93,27 @@ class Transport(eqx.Module):
             out = out + self.up_w[j][:, None] * Eg[self.up_idx[j]]
         return out.T
 
+    def first_hop(self, X: Float[Array, "3 S"]) -> Float[Array, "3 S"]:
+        """Irradiance at each sub-sample from sub-sample exitances ``X``: the mean over its
+        ``r`` form-factor rays of the exitance they hit (escaped rays: zero)."""
+        Xt = jnp.concatenate([X.T, jnp.zeros((1, 3), X.dtype)], 0)
+        return jnp.mean(Xt[self.ray_sample], 1).T
+
     def sample_exitance(self, direct_s: Float[Array, "3 S"]) -> Float[Array, "3 S"]:
         """Exitance of every sub-sample for direct irradiance ``direct_s`` at the sub-samples:
-        ``B_s = rho_p (D_s + E_p)`` with ``E_p`` the multi-bounce indirect irradiance of its
-        patch ``p``. With :attr:`sample_direct`, the first hop is at sub-sample resolution,
-        ``E1 = Fs (rho D_s)``, and the later bounces at patch resolution,
-        ``E = (I - F rho)^-1 E1 = E1 + op E1``: a shadow smaller than a patch still changes the
-        bounce light that it sends to the patches and to the pixels."""
+        ``B_s = rho_p (D_s + E_s)``. With :attr:`sample_direct`, the first hop is resolved at the
+        sub-samples on both ends, ``E1_s`` = the mean of ``rho D`` over the sub-sample's own
+        rays, and the later bounces at patch resolution: ``E_s = E1_s + (T E1)_p`` with
+        ``E1_p`` the patch mean of ``E1_s`` (``(I - F rho)^-1 E1 = E1 + T E1``). A shadow smaller
+        than a patch still changes the bounce light that it sends and receives. Without, the
+        patch means: ``E_p = T D_p``, ``B_s = rho_p (D_p + E_p)``."""
         rho_s = self.reflectance[:, self.sample_patch]
         if self.sample_direct:
-            E1 = _bucketed(self.fs_idx, self.fs_w, (rho_s * direct_s).T)[self.fs_inv].T
-            Ep = E1 + self.incident(E1)
-            own = direct_s
-        else:
-            Dp = self.patch_mean(direct_s)
-            Ep = self.incident(Dp)
-            own = Dp[:, self.sample_patch]
-        return rho_s * (own + Ep[:, self.sample_patch])
+            E1 = self.first_hop(rho_s * direct_s)
+            rest = self.incident(self.patch_mean(E1))
+            return rho_s * (direct_s + E1 + rest[:, self.sample_patch])
+        Dp = self.patch_mean(direct_s)
+        return (self.reflectance * (Dp + self.incident(Dp)))[:, self.sample_patch]
 
     def indirect(self, direct_s: Float[Array, "3 S"]) -> Float[Array, "3 N"]:
         """Indirect irradiance at the pixels for direct irradiance ``(3, S)`` at the sub-samples."""
@@ -196,10 +198,6 @@ def device_transport(lay: Layout, rho: np.ndarray, samples: Surface | None = Non
     if samples is None:
         samples = Surface.from_points(lay.sample_pos, lay.sample_nrm, lay.sample_tri)
     perm, idx, w = compress_links(np.asarray(lay.links_sample), len(lay.sample_patch))
-    M = lay.num_patches
-    fperm, fidx, fw = compress_rows(lay.fs_row, lay.fs_col, lay.fs_w, M)
-    finv = np.empty(M, np.int32)
-    finv[fperm] = np.arange(M)
     inv = np.empty_like(perm)
     inv[perm] = np.arange(len(perm))  # gather points renumbered into the bucketed order
     return Transport(samples=samples, sample_patch=jnp.asarray(lay.sample_patch, jnp.int32),
@@ -210,8 +208,7 @@ def device_transport(lay: Layout, rho: np.ndarray, samples: Surface | None = Non
                      smooth_w=jnp.asarray(lay.smooth_w[perm]),
                      up_idx=jnp.asarray(inv[lay.up_idx.T].astype(np.int32)), up_w=jnp.asarray(lay.up_w.T),
                      reflectance=jnp.asarray(rho.T, jnp.float32),
-                     fs_idx=tuple(jnp.asarray(i) for i in fidx), fs_w=tuple(jnp.asarray(x) for x in fw),
-                     fs_inv=jnp.asarray(finv), sample_direct=bool(sample_direct))
+                     ray_sample=jax.device_put(np.asarray(lay.ray_sample, np.int32)), sample_direct=bool(sample_direct))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -33,9 +33,9 @@ class Layout:
     """Host-side result of :func:`build_layout` (geometry only; no lighting, no photo).
 
     Patches ``M``: ``centre (M, 3)``, ``normal (M, 3)``, ``part (M,)``, ``area (M,)`` internal
-    units; ``F (M, M)`` float32 form factors (row: receiver); ``fs_row, fs_col, fs_w`` the
-    same rays' form factors from patches to sub-samples, sparse (``F`` is their sum over each
-    patch's sub-samples); ``sky (M,)`` patch sky visibility; sub-samples ``S``: ``sample_pos/nrm (S, 3)``, ``sample_tri (S,)``,
+    units; ``F (M, M)`` float32 form factors (row: receiver); ``ray_sample (S, r)`` the
+    sub-sample that each of a sub-sample's ``r`` form-factor rays hits (``S``: escaped; ``F`` is
+    these rays grouped by patch); ``sky (M,)`` patch sky visibility; sub-samples ``S``: ``sample_pos/nrm (S, 3)``, ``sample_tri (S,)``,
     ``sample_patch (S,)``, ``sample_weight (S,)`` (a patch's mean is the sum of its samples' values
     times their weights). Final gather ``Ng``: ``links_sample (Ng, K)`` the sub-sample nearest to
     each ray's hit (``S`` for escaped), ``links (Ng, K)`` its patch (``M`` for escaped),
@@ -56,9 +56,7 @@ class Layout:
     sample_weight: np.ndarray
     links: np.ndarray
     links_sample: np.ndarray
-    fs_row: np.ndarray
-    fs_col: np.ndarray
-    fs_w: np.ndarray
+    ray_sample: np.ndarray
     gather_sky: np.ndarray
     gather_pixel: np.ndarray
     up_idx: np.ndarray
@@ -149,8 +147,7 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     Od = np.repeat(offset_origins(sp, sn), r, 0)
     htri, hloc = tracer(Od, Dd)
     # every hit linked to its nearest sub-sample, and through it to that sample's patch: the
-    # patch form factors F and the sub-sample ones Fs (first hop at sub-sample resolution) are
-    # the same rays, so Fs summed over each patch's sub-samples is F
+    # patch form factors F and the sub-sample links of the first hop are the same rays
     S_all = len(sp)
     stree = cKDTree(_embed(sp, sn, part_t[st]))
     to_s = _hits_to_patches(stree, tracer, htri, hloc, Dd, S_all)
@@ -162,11 +159,8 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     np.add.at(F, (src, to), wr)
     sky = F[:, M].copy()
     F = F[:, :M].astype(np.float32)
-    hit = to_s < S_all
-    key, inv = np.unique(src[hit].astype(np.int64) * S_all + to_s[hit], return_inverse=True)
-    fs_row, fs_col = (key // S_all).astype(np.int32), (key % S_all).astype(np.int32)
-    fs_w = np.bincount(inv, wr[hit]).astype(np.float32)
-    del to_s, to, src, wr, hit, key, inv
+    ray_sample = to_s.reshape(S_all, r).astype(np.int32)
+    del to_s, to, src, wr
     tm["form_factors_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -220,7 +214,7 @@ def build_layout(gb, geom: Geometry, fx: float, options: TransportOptions = Tran
     return Layout(smooth_idx=sm_idx.astype(np.int32), smooth_w=sm_w.astype(np.float32),
                   centre=cp, normal=cn, part=part_t[ct], area=area, F=F, sky=sky, sample_pos=sp, sample_nrm=sn,
                   sample_tri=st, sample_patch=a, sample_weight=sample_weight.astype(np.float32), links=links.astype(np.int32),
-                  links_sample=links_s.astype(np.int32), fs_row=fs_row, fs_col=fs_col, fs_w=fs_w, gather_sky=gather_sky,
+                  links_sample=links_s.astype(np.int32), ray_sample=ray_sample, gather_sky=gather_sky,
                   gather_pixel=g_pix, up_idx=up_idx.astype(np.int32), up_w=up_w.astype(np.float32),
                   pixel_patch=pixel_patch, pixel_sky=pixel_sky.astype(np.float32), stride=s, timings=tm)
 
