@@ -9,7 +9,6 @@ lighting), no white/aux renders. Reuses a complete bundle under ``outputs/estima
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 

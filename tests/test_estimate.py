@@ -5,7 +5,6 @@ import datetime as dt
 import math
 import os
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

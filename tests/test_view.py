@@ -231,7 +231,7 @@ def test_websocket_refuses_a_wrong_token(server, token):
     assert e.value.response.status_code == 403
 
 
-@pytest.mark.parametrize("origin", ["http://evil.example", f"http://127.0.0.1:1", "null", "https://127.0.0.1"])
+@pytest.mark.parametrize("origin", ["http://evil.example", "http://127.0.0.1:1", "null", "https://127.0.0.1"])
 def test_websocket_refuses_a_foreign_origin(server, origin):
     with pytest.raises(InvalidStatus) as e:
         websockets_client.connect(ws_url(server), origin=origin, open_timeout=TIMEOUT)

@@ -18,7 +18,6 @@ unoccluded surface (docs/formats.md), zero in a closed room.
 
 from __future__ import annotations
 
-import numpy as np
 
 from . import mitsuba as rm
 from . import shapes
