@@ -18,7 +18,6 @@ and outputs/accuracy/bright_yard where present.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import glob
 import json
 import os
@@ -59,7 +58,6 @@ def photos_of(bundle):
 
 def run_case(scene, gb, geom, photo, source, cal_ids):
     from relightjax.calibrate import card_pixels, crude_estimate
-    from relightjax.estimate import diagnostics as dg
     from relightjax.estimate import fit_card, fit_scene_lighting, usable_pixels
     from relightjax.pipeline import clip_level_of
 
@@ -157,8 +155,16 @@ def main(argv=None):
                         json.dump({"rows": rows}, f, indent=1)
 
 
-if __name__ == "__main__":
-    main()
+def _cov_of(r, edge_px: float):
+    """A row's direction covariance rebuilt for an edge error ``edge_px``: cardless rows as the
+    resolution part (plus a noise part if any); card rows (no additive resolution part: the card's
+    covariance adds information, relightjax.estimate.card.direction_covariance) as reported."""
+    if r.get("cov_resolution_unit") is None and r.get("cov_total") is not None:
+        return np.asarray(r["cov_total"], float)
+    cov = np.asarray(r["cov_noise"] or np.zeros((2, 2)), float)
+    if r.get("cov_resolution_unit") is not None:
+        cov = cov + edge_px ** 2 * np.asarray(r["cov_resolution_unit"], float)
+    return cov
 
 
 def coverage(rows, edge_px: float) -> dict:
@@ -173,9 +179,7 @@ def coverage(rows, edge_px: float) -> dict:
             continue
         inside_m, inside_r, stds = [], [], []
         for r in rs:
-            cov = np.asarray(r["cov_noise"] or np.zeros((2, 2)), float)
-            if r.get("cov_resolution_unit") is not None:
-                cov = cov + edge_px ** 2 * np.asarray(r["cov_resolution_unit"], float)
+            cov = _cov_of(r, edge_px)
             m = dg.mahalanobis_deg(r["s_est"], r["s_true"], cov)
             std = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov).max(), 0))))
             inside_m.append(m <= 2.4477)  # the 2-D 95% region (the 2-sigma equivalent)
@@ -216,9 +220,7 @@ def markdown(rows, edge_px: float = 0.08) -> str:
             lines.append(f"| {r['bundle'].split('/')[-1]} | {r['photo']} | {r['condition']} | {r['source']} | "
                          f"failed: {r['error'][:60]} | | | | | |")
             continue
-        cov = np.asarray(r["cov_noise"] or np.zeros((2, 2)), float)
-        if r.get("cov_resolution_unit") is not None:
-            cov = cov + edge_px ** 2 * np.asarray(r["cov_resolution_unit"], float)
+        cov = _cov_of(r, edge_px)
         std = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov).max(), 0))))
         m = dg.mahalanobis_deg(r["s_est"], r["s_true"], cov)
         ratio = ", ".join(f"{100 * e:+.0f}%" for e in r["ratio_rel_err"]) if "ratio_rel_err" in r else ""
@@ -228,3 +230,7 @@ def markdown(rows, edge_px: float = 0.08) -> str:
                      f"{r['sun_err_deg']:.3f} | {std:.3f} | {'yes' if m <= 2.4477 else 'no'} | {ratio} | {rgb} | "
                      f"{r['seconds']:.0f} |")
     return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -71,6 +71,9 @@ class LightFit:
     jacobian: np.ndarray | None = None
     weight: np.ndarray | None = None
     param_index: dict = dataclasses.field(default_factory=dict)
+    # every start after the widest soft visibility: ``[(direction (3,), cost, converged)]`` (cost as
+    # :attr:`cost`: the hard model's mean per-pixel error), for a second minimum as good as the winner
+    alternatives: list = dataclasses.field(default_factory=list)
 
     def block(self, a: str, b: str | None = None, cov: np.ndarray | None = None) -> np.ndarray:
         """The ``(a, b)`` block (``b = a`` by default) of ``cov`` (default :attr:`covariance`), a
@@ -347,4 +350,5 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
                     inlier_fraction=inl, n_pixels=int(np.sum(w_data > 0)), n_sunlit=n_lit,
                     result="successful", steps=best["steps"], starts=len(starts), cost=best["cost"],
                     indirect="none" if data.indirect is None else data.indirect.mode,
-                    residuals=r, jacobian=J, weight=np.asarray(w), param_index=index)
+                    residuals=r, jacobian=J, weight=np.asarray(w), param_index=index,
+                    alternatives=[(np.asarray(c["s0"], np.float64), float(c["cost"]), bool(c["ok"])) for c in cands])

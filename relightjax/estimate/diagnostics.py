@@ -1,11 +1,10 @@
 """Honest answers: uncertainties, identifiability, and what the data cannot explain.
 
-- *Sun direction uncertainty* has two parts. The noise part: for the card fit the covariance
-  ``(J^T J)^-1 (sum_b J_b^T r_b r_b^T J_b) (J^T J)^-1`` with the residuals ``r`` summed per
-  16 x 16-pixel tile ``b`` (a cluster-robust "sandwich": neighbouring pixels' errors - texture,
-  the model's small misfits - are correlated, which ``sigma^2 (J^T J)^-1`` ignores), floored by
-  ``sigma^2 (J^T J)^-1`` with ``sigma`` a robust (MAD) noise estimate; for the cardless search a
-  tile bootstrap of the shadow fit. The *resolution* part: a hard shadow edge seen on pixels can
+- *Sun direction uncertainty*. For the card fit (:func:`relightjax.estimate.card.direction_covariance`)
+  the faces' shading information and the shadow edges' information (:func:`edge_information`:
+  only along the axes an edge moves) are added, and the faces' model error is propagated as a
+  bias; :func:`sandwich_covariance` stays available as a diagnostic. For the cardless search the
+  *resolution* part alone: a hard shadow edge seen on pixels can
   only be placed to a fraction of a pixel whatever the noise, so :func:`edge_resolution` measures
   how many pixels the shadow edges move per radian of sun motion along each axis and adds an
   edge-position error of :data:`EDGE_PX` pixels (1 sigma). ``EDGE_PX`` was set on two reference
@@ -35,12 +34,17 @@ from ..irradiance import sun_term
 from ..shadow import orthonormal_basis
 
 __all__ = ["EDGE_PX", "FAMILY_DEG", "chart_basis", "sun_term_jit", "sandwich_covariance", "edge_resolution",
-           "identifiability", "direction_summary", "outlier_faces", "card_faces", "scene_uncertainty"]
+           "edge_information", "identifiability", "direction_summary", "outlier_faces", "card_faces",
+           "scene_uncertainty"]
 
 EDGE_PX = 0.08  # 1-sigma shadow-edge position error, pixels (calibrated: module docstring)
 # the sun/sky ratio's model-error floor (relative, 1 sigma): the pairs' bootstrap counts only their
 # scatter, not the bounce and sky model's bias (calibrated like EDGE_PX: docs/calibration.md)
 RATIO_REL_FLOOR = 0.12
+# faces no lighting explains: a face is scored only when the other faces have pixels whose sun term
+# (cos V) reaches this - else they cannot predict its sunlit level (the courtyard card under an overcast
+# sky: its only well-lit face was scored against two faces at grazing sun and excluded)
+MIN_REST_SUN = 0.2
 FAMILY_DEG = 10.0  # a direction axis this uncertain (1 sigma) is "not identified"
 TILE = 16
 H_DEG = 2.0  # the sun step of edge_resolution: edges move a few pixels (sub-pixel steps flip too few to count)
@@ -85,16 +89,18 @@ def chart_basis(s):
     return s, e1, e2
 
 
-def edge_resolution(surf, geom, s, h_deg: float = H_DEG, stride: int = 1):
+def edge_resolution(surf, geom, s, h_deg: float = H_DEG, stride: int = 1, mask=None):
     """How far the cast-shadow edges move when the sun does: ``flips (4,)``, the number of pixels
     (samples ``surf`` on every ``stride``-th pixel, counts scaled to full resolution) whose hard sun
     term changes sign when the sun moves by ``+-h_deg`` along ``e1, e2, (e1 +- e2)/sqrt 2`` (the
     tangent basis of :func:`_basis`), counting only samples facing the sun (``cos > 0.1``: cast
-    shadows, not the terminator)."""
+    shadows, not the terminator) and, with ``mask (N,) bool``, only those in it (the pixels a fit used)."""
     s, e1, e2 = chart_basis(s)
     h = math.radians(h_deg)
     lit0 = np.asarray(sun_term_jit(surf, jnp.asarray(s, jnp.float32), geom)) > 0
     facing = np.asarray(jnp.asarray(s, jnp.float32) @ surf.normal) > 0.1
+    if mask is not None:
+        facing &= np.asarray(mask, bool)
     flips = []
     for a in (e1, e2, (e1 + e2) / math.sqrt(2), (e1 - e2) / math.sqrt(2)):
         n = 0.0
@@ -117,6 +123,21 @@ def cast_edges(lit: np.ndarray, facing: np.ndarray, normal: np.ndarray) -> np.nd
         edge[a] |= e
         edge[b] |= e
     return edge
+
+
+def edge_information(flips: np.ndarray, edge_len_px: float, h_deg: float = H_DEG) -> np.ndarray:
+    """``Q (2, 2)`` (pixels^2 / radian^2, tangent basis): the shadow edges' squared shift for a sun
+    motion ``u`` is ``u^T Q u``, fitted to :func:`edge_resolution`'s flip counts along ``e1, e2,
+    (e1 +- e2)/sqrt 2`` over the edges' length; projected onto the positive semi-definite cone (a
+    single straight edge gives rank 1: a sun moving along the edge does not move it). With an
+    edge-position error of ``edge_px`` pixels the edges' information about the direction is
+    ``Q / edge_px^2``."""
+    h = math.radians(h_deg)
+    k = np.asarray(flips, np.float64) / max(edge_len_px, 1.0) / h  # pixels per radian along each axis
+    # shift^2 along a = a^T Q a: a1 -> Q11, a2 -> Q22, (a1 +- a2)/sqrt2 -> (Q11 + Q22)/2 +- Q12
+    Q12 = 0.5 * (k[2] ** 2 - k[3] ** 2)
+    w, V = np.linalg.eigh(np.array([[k[0] ** 2, Q12], [Q12, k[1] ** 2]]))
+    return (V * np.maximum(w, 0.0)) @ V.T
 
 
 def resolution_covariance(flips: np.ndarray, edge_len_px: float, h_deg: float = H_DEG, edge_px: float = EDGE_PX):
@@ -231,7 +252,8 @@ def outlier_faces(data, geom, s, face, names, threshold: float = 0.25, min_pixel
     Per channel the card model is linear in ``(I_a, E)`` at a fixed sun: ``pi L / rho - bounce =
     I_a sky + E (term + hidden)``. Each face is predicted from the linear fit of all the *other*
     faces; its median relative error ``|L - pred| / pred`` over its pixels (luminance) is its
-    score. The worst face above ``threshold`` is dropped and the rest re-scored, up to
+    score (a face is not scored when the other faces have fewer than ``min_pixels`` pixels of sun term
+    >= :data:`MIN_REST_SUN`). The worst face above ``threshold`` is dropped and the rest re-scored, up to
     ``max_rounds`` faces. Faces whose pixels were mostly dropped already (clipped, non-finite:
     ``raw_weight`` zero) are reported as ``clipped``. Returns ``{"excluded": [names], "scores":
     {name: score}, "clipped_faces": [names], "weight": (M,) new weights}``."""
@@ -264,6 +286,8 @@ def outlier_faces(data, geom, s, face, names, threshold: float = 0.25, min_pixel
         sc = {}
         for f in live:
             on, rest = (face == f) & (w > 0), (face != f) & (w > 0)
+            if np.sum(rest & (term + hid.mean(0) >= MIN_REST_SUN)) < min_pixels:
+                continue  # the other faces see too little sun to predict this one (it is not an outlier of theirs)
             err = np.zeros(on.sum())
             pred_l, obs_l = np.zeros(on.sum()), np.zeros(on.sum())
             for c in range(3):
@@ -273,6 +297,8 @@ def outlier_faces(data, geom, s, face, names, threshold: float = 0.25, min_pixel
                 obs_l += _LUMA[c] * y[c][on]
             err = np.abs(obs_l - pred_l) / np.maximum(pred_l, 1e-6)
             sc[f] = float(np.median(err))
+        if not sc:
+            break
         worst = max(sc, key=sc.get)
         scores.update({names[f]: round(v, 4) for f, v in sc.items() if names[f] not in scores})
         others = [v for f, v in sc.items() if f != worst]
