@@ -79,25 +79,29 @@ class Transport(eqx.Module):
     def gather(self, B: Float[Array, "3 M"]) -> Float[Array, "3 N"]:
         """Indirect irradiance at the pixels from patch exitance ``B`` (every sub-sample of a
         patch carrying the patch's exitance)."""
-        return self.gather_samples(B[:, self.sample_patch])
+        return self.gather_samples(_cols(B, self.sample_patch))
 
     def gather_samples(self, Bs: Float[Array, "3 S"]) -> Float[Array, "3 N"]:
         """Indirect irradiance at the pixels from sub-sample exitance ``Bs``: the mean exitance
         that each gather point's rays hit, filtered and interpolated to the pixels."""
-        # rows of 3 channels: gathering whole rows ran 2x faster than per-channel gathers
+        # the links gather rows of 3 channels (2x faster than per-channel gathers there)
         Bt = Bs.T  # (S, 3)
         Eg = _bucketed(self.link_idx, self.link_w, Bt)
-        Eg = jnp.einsum("nj,njc->nc", self.smooth_w, Eg[self.smooth_idx])  # the grid filter
-        out = self.up_w[0][:, None] * Eg[self.up_idx[0]]
+        Eg = jnp.einsum("nj,njc->nc", self.smooth_w, jnp.take(Eg, self.smooth_idx, axis=0, mode="clip"))  # the grid filter
+        # channel-major taps with mode="clip" (every index is in range): XLA:CPU's default
+        # out-of-range fill cost 10.4 ms against 6.8 ms at 1 MP (bundled demo, 28k gather points)
+        Ec = Eg.T
+        out = self.up_w[0][None] * jnp.take(Ec, self.up_idx[0], axis=1, mode="clip")
         for j in range(1, 4):
-            out = out + self.up_w[j][:, None] * Eg[self.up_idx[j]]
-        return out.T
+            out = out + self.up_w[j][None] * jnp.take(Ec, self.up_idx[j], axis=1, mode="clip")
+        return out
 
     def first_hop(self, X: Float[Array, "3 S"]) -> Float[Array, "3 S"]:
         """Irradiance at each sub-sample from sub-sample exitances ``X``: the mean over its
         ``r`` form-factor rays of the exitance they hit (escaped rays: zero)."""
-        Xt = jnp.concatenate([X.T, jnp.zeros((1, 3), X.dtype)], 0)
-        return jnp.mean(Xt[self.ray_sample], 1).T
+        Xz = jnp.concatenate([X, jnp.zeros((3, 1), X.dtype)], 1)
+        # per channel, mode="clip" (indices in range): 2.0 ms against 4.0 ms for the row gather
+        return jnp.stack([jnp.mean(jnp.take(Xz[c], self.ray_sample, mode="clip"), 1) for c in range(3)])
 
     def sample_exitance(self, direct_s: Float[Array, "3 S"]) -> Float[Array, "3 S"]:
         """Exitance of every sub-sample for direct irradiance ``direct_s`` at the sub-samples:
@@ -107,13 +111,13 @@ class Transport(eqx.Module):
         ``E1_p`` the patch mean of ``E1_s`` (``(I - F rho)^-1 E1 = E1 + T E1``). A shadow smaller
         than a patch still changes the bounce light that it sends and receives. Without, the
         patch means: ``E_p = T D_p``, ``B_s = rho_p (D_p + E_p)``."""
-        rho_s = self.reflectance[:, self.sample_patch]
+        rho_s = _cols(self.reflectance, self.sample_patch)
         if self.sample_direct:
             E1 = self.first_hop(rho_s * direct_s)
             rest = self.incident(self.patch_mean(E1))
-            return rho_s * (direct_s + E1 + rest[:, self.sample_patch])
+            return rho_s * (direct_s + E1 + _cols(rest, self.sample_patch))
         Dp = self.patch_mean(direct_s)
-        return (self.reflectance * (Dp + self.incident(Dp)))[:, self.sample_patch]
+        return _cols(self.reflectance * (Dp + self.incident(Dp)), self.sample_patch)
 
     def indirect(self, direct_s: Float[Array, "3 S"]) -> Float[Array, "3 N"]:
         """Indirect irradiance at the pixels for direct irradiance ``(3, S)`` at the sub-samples."""
@@ -185,9 +189,15 @@ def compress_rows(row: np.ndarray, col: np.ndarray, weight: np.ndarray, n_rows: 
     return perm, tuple(idx), tuple(w)
 
 
+def _cols(X, idx):
+    """``X[:, idx]`` for indices known to be in range (``mode="clip"``: XLA:CPU's default
+    out-of-range fill costs up to 1.5x on these gathers)."""
+    return jnp.take(X, idx, axis=1, mode="clip")
+
+
 def _bucketed(idx, w, X):
     """Rows of a :func:`compress_rows` matrix times ``X (cols, C)``, in the bucketed order."""
-    return jnp.concatenate([jnp.einsum("nu,nuc->nc", wb, X[ib]) for ib, wb in zip(idx, w)], 0)
+    return jnp.concatenate([jnp.einsum("nu,nuc->nc", wb, jnp.take(X, ib, axis=0, mode="clip")) for ib, wb in zip(idx, w)], 0)
 
 
 def device_transport(lay: Layout, rho: np.ndarray, samples: Surface | None = None,
