@@ -354,11 +354,11 @@ def copy_bandwidth(nbytes: int, reps: int = 10) -> dict:
     x = jnp.ones((n,), jnp.float32)
     f = jax.jit(lambda a: a + 1.0)
     tj = time_calls(lambda: f(x), reps)
-    del x
+    x = None  # free before the numpy buffers (not del: the lambda above closes over the name)
     src = np.ones(n, np.float32)
     dst = np.empty_like(src)
     tn = time_calls(lambda: np.copyto(dst, src), reps)
-    del src, dst
+    src = dst = None
     gb = 2 * n * 4 / 1e9
     return {"bytes": int(n * 4), "jax_GBps": gb / (tj["median_ms"] / 1e3), "numpy_GBps": gb / (tn["median_ms"] / 1e3)}
 

@@ -11,7 +11,6 @@ target against Mitsuba, for the true lighting, the plain fit and the new fit.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import glob
 import json
 import os
@@ -57,7 +56,6 @@ def main(argv=None):
     photo = scene.photo.copy()
     photo[pix[:, 0], pix[:, 1]] *= 0.02
     print(f"darkened face {names[f_black]} ({sizes[f_black]} px, lit share {lit_share[f_black]:.2f})")
-    sc = dataclasses.replace(scene, photo=photo)
     data = card_pixels(photo, gb, ids, cal.mask, cal.albedo, clip_level_of(scene), scene.photo_invalid, **kw)
     targets = {os.path.splitext(os.path.basename(p))[0]: load_lighting(p)
                for p in sorted(glob.glob(os.path.join(a.bundle, "targets", "*.yaml")))}
