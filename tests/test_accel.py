@@ -327,7 +327,7 @@ def test_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monkeypatc
     capacity many times over (they are then taken in more segments, never dropped)."""
     import functools
 
-    from relightjax import accel, worklist
+    from relightjax import accel
     from relightjax.shadow import occluded_directional_soa
 
     geom, gb, surf = clutter
@@ -339,20 +339,30 @@ def test_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monkeypatc
     batched = np.asarray(jax.jit(functools.partial(occluded_directional_indexed, worklist=False))(tiles.index, d))
     np.testing.assert_array_equal(batched[active], brute[active])
     assert brute[active].sum() > 20
-    # every packet holding an occluded sample has at least one candidate (packet, superblock)
-    # pair: more such packets than the capacity means the list overflows it
-    P = tiles.index.pvalid.shape[1]
-    shadowed_packets = np.unique(np.asarray(tiles.index.inv)[active & brute] // P).size
+    _assert_worklist_equals(occluded_directional_indexed, tiles.index, d, active, brute, batched, monkeypatch)
+    assert accel.WORKLIST  # the default for suns: sun_term through the index is brute force's
+    np.testing.assert_array_equal(np.asarray(jax.jit(sun_term)(tiles, d, geom)), np.asarray(_sun(surf, d, geom)))
+
+
+def _assert_worklist_equals(query, index, light, active, brute, batched, monkeypatch):
+    """``query(index, light, worklist=True)`` gives the batched path's bits (``batched``), with the
+    default capacity and with the candidate (packet, superblock) pairs overflowing a capacity of 3
+    many times over in chunks of 5 pairs: every packet holding an occluded sample has at least one
+    candidate pair, so more such packets than 4x the capacity means the list overflows it."""
+    import functools
+
+    from relightjax import worklist
+
+    P = index.pvalid.shape[1]
+    shadowed_packets = np.unique(np.asarray(index.inv)[active & brute] // P).size
     for cap, chunk in ((None, None), (3, 5)):
         if cap is not None:
             assert shadowed_packets > 4 * cap, (shadowed_packets, cap)
             monkeypatch.setattr(worklist, "CAP", cap)
             monkeypatch.setattr(worklist, "CHUNK", chunk)
-        occ = np.asarray(jax.jit(functools.partial(occluded_directional_indexed, worklist=True))(tiles.index, d))
+        occ = np.asarray(jax.jit(functools.partial(query, worklist=True))(index, light))
         assert not occ[~active].any()
         np.testing.assert_array_equal(occ, batched, err_msg=f"cap {cap}, chunk {chunk}")
-    assert accel.WORKLIST  # the default for suns: sun_term through the index is brute force's
-    np.testing.assert_array_equal(np.asarray(jax.jit(sun_term)(tiles, d, geom)), np.asarray(_sun(surf, d, geom)))
 
 
 @pytest.mark.parametrize("where", ["among the boxes", "above the clutter", "inside the sphere", "far away"])
@@ -364,7 +374,7 @@ def test_point_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monk
     segment capacity many times over and the chunks hold 5 pairs."""
     import functools
 
-    from relightjax import accel, worklist
+    from relightjax import accel
     from relightjax.accel import occluded_toward_point_indexed
     from relightjax.shadow import occluded_toward_point_soa
 
@@ -380,16 +390,7 @@ def test_point_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monk
     np.testing.assert_array_equal(batched[active], brute[active])
     assert brute[active].sum() > 20
     assert (~brute[active]).sum() > 20 or where == "inside the sphere"  # there every sample is in its shadow
-    P = tiles.index.pvalid.shape[1]
-    shadowed_packets = np.unique(np.asarray(tiles.index.inv)[active & brute] // P).size
-    for cap, chunk in ((None, None), (3, 5)):
-        if cap is not None:
-            assert shadowed_packets > 4 * cap, (shadowed_packets, cap)
-            monkeypatch.setattr(worklist, "CAP", cap)
-            monkeypatch.setattr(worklist, "CHUNK", chunk)
-        occ = np.asarray(jax.jit(functools.partial(occluded_toward_point_indexed, worklist=True))(tiles.index, L))
-        assert not occ[~active].any()
-        np.testing.assert_array_equal(occ, batched, err_msg=f"cap {cap}, chunk {chunk}")
+    _assert_worklist_equals(occluded_toward_point_indexed, tiles.index, L, active, brute, batched, monkeypatch)
     assert accel.WORKLIST_POINT  # the default: point_term through the index is brute force's
     np.testing.assert_array_equal(np.asarray(_point(tiles, L, geom)), np.asarray(_point(surf, L, geom)))
 
