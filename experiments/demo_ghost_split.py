@@ -7,7 +7,7 @@ Renders the ghost's bounding box (docs/interreflection.md, Limits) with Mitsuba:
 (albedo = direct / white direct), for ``sun_moved`` and the original lighting (~5 min a render
 at load 12 on 2 cores; cached as .npy). Prints the means over the interior (the ghost eroded by
 2 pixels) of D and E (Mitsuba: ``pi (path - direct) / albedo``) beside ours with the mode on.
-Reads the Relighter's ``_indirect`` (its indirect term alone: no public accessor yet).
+Reads the Relighter's indirect term alone (``Relighter.indirect_irradiance``).
 """
 import argparse
 import json
@@ -43,11 +43,11 @@ print("crop", x0, y0, x1 - x0, y1 - y0, "inner px", inner.sum())
 out, aux = p.relighter(lt, return_aux=True)
 I_r = np.asarray(aux["irradiance"])
 r = p.relighter
-E = np.asarray(jax.jit(lambda r, l: r._indirect(l))(r, lt))[:, :H * W].T.reshape(H, W, 3)
+E = np.asarray(jax.jit(lambda r, l: r.indirect_irradiance(l))(r, lt))[:, :H * W].T.reshape(H, W, 3)
 D = I_r - E
 # original
 I_o = np.asarray(p.relighter(sc.lighting, return_aux=True)[1]["irradiance"])
-E_o = np.asarray(jax.jit(lambda r, l: r._indirect(l))(r, sc.lighting))[:, :H * W].T.reshape(H, W, 3)
+E_o = np.asarray(jax.jit(lambda r, l: r.indirect_irradiance(l))(r, sc.lighting))[:, :H * W].T.reshape(H, W, 3)
 
 orig_sensor = md.sensor
 def crop_sensor(cam, spp, sampler=None, seed=0):

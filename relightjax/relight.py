@@ -267,6 +267,15 @@ class Relighter(eqx.Module):
             return direct, stats
         return direct + self._indirect(lighting), stats
 
+    def indirect_irradiance(self, lighting: Lighting) -> Float[Array, "3 N"]:
+        """The indirect part of :meth:`irradiance`, ``(3, N)``: the transport's multi-bounce
+        irradiance at the pixels under ``lighting`` (zeros without a transport, the paper's
+        direct model). ``irradiance(l) - indirect_irradiance(l)`` is the direct part."""
+        lighting = check_finite(lighting)
+        if self.transport is None:
+            return jnp.zeros((3, self.num_samples), jnp.float32)
+        return self._indirect(lighting)[:, :self.num_samples]
+
     def _indirect(self, lighting: Lighting) -> Float[Array, "3 N"]:
         """Indirect irradiance at the pixels: the cached unit terms of lights that match an
         original one (and the ambient, whose geometry never changes) re-weighted by their new

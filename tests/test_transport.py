@@ -339,6 +339,20 @@ def test_new_lighting_matches_the_forward_model(world):
     assert err > 0.015  # 15x the median error above
 
 
+def test_indirect_irradiance_is_the_irradiance_less_the_direct_model(world):
+    """``Relighter.indirect_irradiance`` is the transport's part of ``irradiance``: what is left
+    is the direct Relighter's irradiance of the same bake (the same code path, so to rounding),
+    and the part is a real share of the light here (the test can fail)."""
+    geom, gb, _, _, photo, d, _ = world
+    _, _, r = build(world)
+    direct = Relighter.build(photo, gb, geom, d)
+    E = np.asarray(r.indirect_irradiance(LN))
+    total = np.asarray(r.irradiance(LN))
+    np.testing.assert_allclose(total - E, np.asarray(direct.irradiance(LN)), rtol=1e-5, atol=1e-6 * total.max())
+    assert E.min() >= 0 and E.mean() > 0.05 * total.mean()
+    np.testing.assert_array_equal(np.asarray(direct.indirect_irradiance(LN)), 0.0)
+
+
 def test_intensity_only_change_reuses_cached_terms(world):
     """A lighting whose lights did not move re-weights the cached unit terms; it must equal
     the transport pass of the same lights computed afresh."""
