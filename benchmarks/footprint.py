@@ -2,8 +2,8 @@
 
 For each scene: one bake (``relightjax.bench.bench_scene``'s prepare, 1 sun sample), then the
 same Relighter with and without :class:`~relightjax.footprint.FrameFootprint`, timed in the
-same run (the baseline before and after), on a moved hard sun, a moved soft sun (0.53 deg) and an added point
-light. Reports the median frame times, their ratio (target <= 1.3; also the ratio of the fastest
+same run (the baseline before and after), on a moved hard sun, a moved soft sun (0.53 deg), an added point
+light and the same light as a spherical lamp (radius :data:`LAMP_RADIUS` of the mesh's bounding radius). Reports the median frame times, their ratio (target <= 1.3; also the ratio of the fastest
 frames, steadier on a loaded machine) and the share of pixels
 refined (pixel x light refinements over the valid pixels) and left at the budget.
 
@@ -33,11 +33,21 @@ def log(s):
     print(s, file=sys.stderr, flush=True)
 
 
+LAMP_RADIUS = 0.02  # the added lamp's radius, a share of the mesh's bounding radius
+
+
 def cases(scene, base):
     lights = bench_lightings(scene, base)
     hard = lights["sun_moved"]
     soft = eqx.tree_at(lambda l: l.sun_angular_diameter_deg, hard, jnp.full_like(hard.sun_angular_diameter_deg, 0.53))
-    return {"sun_moved_hard": hard, "sun_moved_soft": soft, "point_added": lights["point_added"]}
+    point = lights["point_added"]
+    # the same added light as a spherical lamp (its penumbra widens the refined mask)
+    v = np.asarray(scene.mesh.vertices)
+    r = LAMP_RADIUS * 0.5 * float(np.linalg.norm(v.max(0) - v.min(0)))
+    radii = np.zeros(point.num_points, np.float32)
+    radii[-1] = r
+    lamp = dataclasses.replace(point, point_radius=jnp.asarray(radii))
+    return {"sun_moved_hard": hard, "sun_moved_soft": soft, "point_added": point, "lamp_added": lamp}
 
 
 def measure(scene, label, frames, fp: FrameFootprint) -> dict:
