@@ -25,7 +25,6 @@ import secrets
 import sys
 from typing import Iterator
 
-import colour
 import numpy as np
 import OpenImageIO as oiio
 
@@ -60,6 +59,8 @@ _WRITE_FORMATS = {
 
 def srgb_to_linear(x) -> np.ndarray:
     """sRGB-encoded values to linear (IEC 61966-2-1 EOTF via colour-science); float32, same shape."""
+    import colour  # here, not at import: colour-science pulls in matplotlib and pandas (~120 MiB)
+
     return np.asarray(colour.cctf_decoding(np.asarray(x, np.float64), function="sRGB"), np.float32)
 
 
@@ -69,6 +70,8 @@ def linear_to_srgb(x) -> np.ndarray:
     No clipping: out-of-range values go through the (sign-preserving) curve; clip before
     quantising.
     """
+    import colour
+
     return np.asarray(colour.cctf_encoding(np.asarray(x, np.float64), function="sRGB"), np.float32)
 
 
