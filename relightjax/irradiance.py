@@ -170,11 +170,14 @@ def _occluded_directional(surf: Surface, direction, geom: Geometry):
     return occluded_directional_soa(surf.position, direction, geom, surf.tri, active)
 
 
-def point_term(surf: Surface, position: Float[Array, "3"], geom: Geometry, shadows: bool = True) -> Float[Array, " N"]:
+def point_term(surf: Surface, position: Float[Array, "3"], geom: Geometry, shadows: bool = True,
+               closed_cull: bool | None = None) -> Float[Array, " N"]:
     """Unit irradiance ``max(0, n.l) V / r^2`` (r in world units) from one point light.
 
     ``position`` is in the internal frame. A light on or inside a surface (r -> 0) is bounded
     by a distance floor of 1e-6 of the scene radius instead of turning into Inf.
+    ``closed_cull``: the shadow index's closed-part cull for this query (None: the default,
+    :data:`~relightjax.accel.POINT_CLOSED_CULL`; ignored without an index).
     """
     lx, ly, lz = (position[k] - surf.position[k] for k in range(3))
     r2 = jnp.maximum(lx * lx + ly * ly + lz * lz, 1e-12)
@@ -184,7 +187,7 @@ def point_term(surf: Surface, position: Float[Array, "3"], geom: Geometry, shado
         if surf.index is not None:
             from .accel import occluded_toward_point_indexed
 
-            occ = occluded_toward_point_indexed(surf.index, position)
+            occ = occluded_toward_point_indexed(surf.index, position, closed_cull=closed_cull)
         else:
             occ = occluded_toward_point_soa(surf.position, position, geom, surf.tri)
         val = jnp.where(occ, 0.0, val)

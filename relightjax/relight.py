@@ -313,8 +313,12 @@ class Relighter(eqx.Module):
             p = lighting.point_position[j]
             pi = point_light_internal(self.geom, lighting, j)
             same = jnp.all(self.point_position_o == p, -1) if P0 else None
+            # the closed-part cull at the sub-samples: 0.72-0.74x the query's time on the 10k
+            # spheres (benchmarks); it can differ from brute force only at grazing samples
+            # (n.l ~ 0.01, 2 of 540k pixels at 102k triangles), which here feed a mean over 36
+            # rays and a patch, so it is on here and off for the pixels (accel.POINT_CLOSED_CULL)
             light(same, 1 + S0, lighting.point_intensity[j], jnp.all(jnp.isfinite(pi)),
-                  lambda: point_term(s, pi, self.geom))
+                  lambda: point_term(s, pi, self.geom, closed_cull=True))
         E = combine_indirect(jnp.stack(W), self.indirect_o)
         if lighting.num_suns + lighting.num_points == 0:
             return E
