@@ -71,7 +71,8 @@ LIGHT_DIR = None  # a unit direction: image packets in light-space Morton order 
 EARLY_EXIT = False  # a packet's block loops stop once all its active samples are occluded
 RESORT = False  # sun queries re-form the packets in light space per frame (lightspace.relayout; measured slower)
 POINT_CLOSED_CULL = False  # point lights: closed parts keep the faces a segment can cross last (worklist.closed_keep;
-# 0.7-0.8x the time, but brute force's rounding self-shadows at the terminator differ: docs/performance.md)
+# 0.7-0.8x the time, but brute force's rounding self-shadows at the terminator differ: docs/performance.md;
+# the transport's sub-samples ask for it per call, Relighter._indirect)
 WORKLIST_POINT = True  # point-light queries through the same work list (worklist.py; measured: see docs/performance.md)
 WORKLIST = True  # sun queries test a flat (packet, block) work list in fixed chunks (worklist.py; measured 0.56-0.71x the time)
 
