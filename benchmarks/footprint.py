@@ -2,10 +2,11 @@
 
 For each scene: one bake (``relightjax.bench.bench_scene``'s prepare, 1 sun sample), then the
 same Relighter with and without :class:`~relightjax.footprint.FrameFootprint`, timed in the
-same run (the baseline before and after), on a moved hard sun, a moved soft sun (0.53 deg), an added point
-light and the same light as a spherical lamp (radius :data:`LAMP_RADIUS` of the mesh's bounding radius). Reports the median frame times, their ratio (target <= 1.3; also the ratio of the fastest
-frames, steadier on a loaded machine) and the share of pixels
-refined (pixel x light refinements over the valid pixels) and left at the budget.
+same run (the baseline before and after), on a moved hard sun, a moved soft sun (0.53 deg), an
+added point light and the same light as a spherical lamp (radius :data:`LAMP_RADIUS` of the
+mesh's bounding radius). Reports the median frame times, their ratio (target <= 1.3; also the
+ratio of the fastest frames, steadier on a loaded machine) and the share of pixels refined
+(pixel x light refinements over the valid pixels) and left at the budget.
 
     python benchmarks/footprint.py [--mp 0.3] [--big [5x5@1.0]] [--frames 5] [--json out.json]
 """

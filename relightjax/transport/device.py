@@ -91,9 +91,9 @@ class Transport(eqx.Module):
         # channel-major taps with mode="clip" (every index is in range): XLA:CPU's default
         # out-of-range fill cost 10.4 ms against 6.8 ms at 1 MP (bundled demo, 28k gather points)
         Ec = Eg.T
-        out = self.up_w[0][None] * jnp.take(Ec, self.up_idx[0], axis=1, mode="clip")
+        out = self.up_w[0][None] * _cols(Ec, self.up_idx[0])
         for j in range(1, 4):
-            out = out + self.up_w[j][None] * jnp.take(Ec, self.up_idx[j], axis=1, mode="clip")
+            out = out + self.up_w[j][None] * _cols(Ec, self.up_idx[j])
         return out
 
     def first_hop(self, X: Float[Array, "3 S"]) -> Float[Array, "3 S"]:
