@@ -24,6 +24,12 @@ WALKTHROUGH_MIN_PSNR_DB = 34.0
 # with a light bake (measured 26.35 dB vs Mitsuba; the photo left as it is: 13.7 dB)
 CALIBRATE_MAX_VERTEX_PX = 0.15
 CALIBRATE_MIN_PSNR_DB = 24.0
+# crude_vs_fitted.ipynb, at full size (at 0.25 the card is too small for the fit: 9 deg off; at 0.5
+# it took as long): measured sun error crude 1.60 deg, fit 0.09 deg; sun_moved PSNR vs Mitsuba
+# relit with the true / fitted / crude original lighting 40.15 / 39.84 / 29.37 dB (photo 22.48)
+CVF_FIT_MAX_DEG = 0.5
+CVF_FIT_BELOW_TRUE_DB = 1.0   # the fitted lighting relights within this of the true lighting
+CVF_FIT_OVER_CRUDE_DB = 5.0   # and this far above the crude estimate
 
 
 def _streams(nb):
@@ -61,3 +67,9 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
         m = re.search(r"PSNR vs Mitsuba \(sun_moved\): ([0-9.]+) dB", text)
         assert m and float(m.group(1)) > CALIBRATE_MIN_PSNR_DB, text
         assert "sweep.gif" in text and "config.yaml" in text
+    if os.path.basename(path) == "crude_vs_fitted.ipynb":
+        err = {m: float(v) for m, v in re.findall(r"^(crude|fit) +sun error +([0-9.]+) deg", text, re.M)}
+        db = {m: float(v) for m, v in re.findall(r"relit with (\w+) +original lighting: PSNR ([0-9.]+) dB", text)}
+        assert set(err) == {"crude", "fit"} and set(db) == {"true", "crude", "fit"}, text
+        assert err["fit"] < CVF_FIT_MAX_DEG and err["fit"] < err["crude"], err
+        assert db["fit"] >= db["true"] - CVF_FIT_BELOW_TRUE_DB and db["fit"] >= db["crude"] + CVF_FIT_OVER_CRUDE_DB, db

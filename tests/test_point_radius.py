@@ -154,7 +154,9 @@ def box_filter_ref(gb, cam, n=6):
     d = np.stack([uu, vv, np.ones_like(uu)], -1) @ Kinv.T @ cam.R
     t = -cam.center[2] / d[..., 2]
     xy = cam.center[:2] + t[..., None] * d[..., :2]
-    return cap_lit_fraction(xy, n=32).mean((-1, -2))
+    # a row at a time: the whole image's (H, W, n, n, 32^2, 3) float64 directions are 1.4 GB, and
+    # their temporaries took a test worker from 2.5 to 6.0 GiB
+    return np.stack([cap_lit_fraction(row, n=32).mean((-1, -2)) for row in xy])
 
 
 def test_frame_penumbra_follows_the_box_filtered_lit_fraction(scene):
