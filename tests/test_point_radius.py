@@ -170,8 +170,9 @@ def test_frame_penumbra_follows_the_box_filtered_lit_fraction(scene):
     rays = PixelRays.of_camera(cam, geom)
     fp = FrameFootprint(samples=64, budget=1, penumbra_px=8)
     pos = point_light_internal(geom, lamp_lighting(), 0)
-    f = jax.jit(lambda s, p, r: point_term_footprint(s, p, geom, gb.shape, rays, fp, r))
-    term, refined, overflow = f(surf, pos, jnp.float32(RADIUS / geom.scale))
+    # geometry and rays as arguments (a closure's constants took XLA 5.0 s to compile, these 2.2 s)
+    f = jax.jit(point_term_footprint, static_argnums=(3, 5))
+    term, refined, overflow = f(surf, pos, geom, gb.shape, rays, fp, jnp.float32(RADIUS / geom.scale))
     hard = np.asarray(point_term(surf, pos, geom, shadows=False)).reshape(gb.shape)
     got = np.asarray(term).reshape(gb.shape) / hard
     ref = box_filter_ref(gb, cam)
@@ -180,9 +181,8 @@ def test_frame_penumbra_follows_the_box_filtered_lit_fraction(scene):
     err = np.abs(got - ref)
     assert err[pen].max() < 0.06, err[pen].max()
     # radius 0 through the same function is the hard light's footprint, bit for bit
-    t0, n0, _ = f(surf, pos, jnp.float32(0.0))
-    g = jax.jit(lambda s, p: point_term_footprint(s, p, geom, gb.shape, rays, fp))
-    t1, n1, _ = g(surf, pos)
+    t0, n0, _ = f(surf, pos, geom, gb.shape, rays, fp, jnp.float32(0.0))
+    t1, n1, _ = f(surf, pos, geom, gb.shape, rays, fp)
     np.testing.assert_array_equal(np.asarray(t0), np.asarray(t1))
     assert int(n0) == int(n1) > 0
 
