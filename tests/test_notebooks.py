@@ -25,8 +25,9 @@ WALKTHROUGH_MIN_PSNR_DB = 34.0
 CALIBRATE_MAX_VERTEX_PX = 0.15
 CALIBRATE_MIN_PSNR_DB = 24.0
 # crude_vs_fitted.ipynb, at full size (at 0.25 the card is too small for the fit: 9 deg off; at 0.5
-# it took as long): measured sun error crude 1.60 deg, fit 0.09 deg; sun_moved PSNR vs Mitsuba
-# relit with the true / fitted / crude original lighting 40.15 / 39.84 / 29.37 dB (photo 22.48)
+# the fit alone took 43 s of the notebook's 83 s, beside a suite run, so a smaller image saves
+# little): measured sun error crude 1.60 deg, fit 0.09 deg; sun_moved PSNR vs Mitsuba relit with
+# the true / fitted / crude original lighting 40.15 / 39.84 / 29.37 dB (photo 22.48)
 CVF_FIT_MAX_DEG = 0.5
 CVF_FIT_BELOW_TRUE_DB = 1.0   # the fitted lighting relights within this of the true lighting
 CVF_FIT_OVER_CRUDE_DB = 5.0   # and this far above the crude estimate
