@@ -26,6 +26,7 @@ from relightjax.bench import (bench_lightings, machine_info, scaled_scene, synth
                               write_json)
 from relightjax.demo import demo_scene_path
 from relightjax.footprint import FrameFootprint, PixelRays
+from relightjax.geometry import bounding_sphere
 from relightjax.scene import load_scene
 from relightjax.timing import time_calls
 
@@ -43,8 +44,7 @@ def cases(scene, base):
     soft = eqx.tree_at(lambda l: l.sun_angular_diameter_deg, hard, jnp.full_like(hard.sun_angular_diameter_deg, 0.53))
     point = lights["point_added"]
     # the same added light as a spherical lamp (its penumbra widens the refined mask)
-    v = np.asarray(scene.mesh.vertices)
-    r = LAMP_RADIUS * 0.5 * float(np.linalg.norm(v.max(0) - v.min(0)))
+    r = LAMP_RADIUS * bounding_sphere(scene.mesh.vertices)[1]
     radii = np.zeros(point.num_points, np.float32)
     radii[-1] = r
     lamp = dataclasses.replace(point, point_radius=jnp.asarray(radii))

@@ -33,6 +33,7 @@ import numpy as np
 
 from .bake import BakeOptions
 from .errors import SceneError
+from .geometry import bounding_sphere
 from .lights import Lighting
 from .sampling import tangent_frame
 from .scene import Scene
@@ -144,8 +145,7 @@ def point_added(base: Lighting, scene: Scene) -> Lighting:
     """``base`` plus a point light above the centre of the mesh's bounding box, at 0.6 of the
     bounding radius along the camera's up axis, bright enough to matter (``E r^2`` with ``E`` the
     mean sun irradiance, or 1, at ``r`` = that height)."""
-    lo, hi = np.asarray(scene.mesh.vertices).min(0), np.asarray(scene.mesh.vertices).max(0)
-    centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    centre, radius = bounding_sphere(scene.mesh.vertices)
     h = 0.6 * radius
     pos = centre + h * camera_up(scene)
     E = float(np.mean(np.asarray(base.sun_irradiance))) if base.num_suns else 1.0

@@ -82,6 +82,14 @@ def closed_part_orientation(v0, v1, v2, part) -> np.ndarray:
     return out
 
 
+def bounding_sphere(vertices) -> tuple[np.ndarray, float]:
+    """``(centre (3,) float64, radius)`` of the vertices' axis-aligned bounding box: its centre and
+    half its diagonal (the frame :func:`prepare_geometry` maps to the unit ball)."""
+    V = np.asarray(vertices, np.float64).reshape(-1, 3)
+    lo, hi = V.min(0), V.max(0)
+    return 0.5 * (lo + hi), float(0.5 * np.linalg.norm(hi - lo))
+
+
 def prepare_geometry(vertices, faces, face_part=None) -> Geometry:
     """Build :class:`Geometry` from ``vertices (V, 3)`` and ``faces (F, 3)`` (any float/int dtype).
 
@@ -90,9 +98,7 @@ def prepare_geometry(vertices, faces, face_part=None) -> Geometry:
     """
     V = np.asarray(vertices, np.float64).reshape(-1, 3)
     F = np.asarray(faces, np.int64).reshape(-1, 3)
-    lo, hi = V.min(0), V.max(0)
-    centre = 0.5 * (lo + hi)
-    scale = float(0.5 * np.linalg.norm(hi - lo))
+    centre, scale = bounding_sphere(V)
     if not np.isfinite(scale) or scale <= 0:
         scale = 1.0
     P = (V - centre) / scale
