@@ -99,12 +99,20 @@ class Camera:
         Points at or behind the camera plane (z <= 0) give non-finite-free but meaningless
         coordinates; callers mask them by depth.
         """
-        dt = jnp.result_type(points)
-        R = jnp.asarray(self.R, dt)
-        t = jnp.asarray(self.t, dt)
+        return self._project(jnp, points)
+
+    def project_host(self, points) -> np.ndarray:
+        """:meth:`project` in NumPy float64 on the host (the same formula; eager ``jnp`` compiled
+        a dozen small programs for every new number of points)."""
+        return self._project(np, np.asarray(points, np.float64))
+
+    def _project(self, xp, points):
+        dt = xp.result_type(points)
+        R = xp.asarray(self.R, dt)
+        t = xp.asarray(self.t, dt)
         pc = points @ R.T + t
         z = pc[..., 2]
-        zs = jnp.where(jnp.abs(z) > 1e-30, z, 1e-30)
+        zs = xp.where(xp.abs(z) > 1e-30, z, 1e-30)
         x = pc[..., 0] / zs
         y = pc[..., 1] / zs
         if self.has_distortion:
@@ -119,7 +127,7 @@ class Camera:
         K = self.K
         u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
         v = K[1, 1] * y + K[1, 2]
-        return jnp.stack([u, v], axis=-1)
+        return xp.stack([u, v], axis=-1)
 
     def normalized_pixel_grid(self) -> np.ndarray:
         """Undistorted normalised coordinates ``(x/z, y/z)`` of every pixel centre, (H, W, 2)."""

@@ -160,6 +160,11 @@ def sun_term(surf: Surface, direction: Float[Array, "3"], geom: Geometry, shadow
     return jnp.where(surf.valid & ~occ, cos, 0.0)
 
 
+# one compiled sun term for every host-side caller (the light fit, its diagnostics, the crude
+# estimate): separate jit wrappers of the same function compile the same program once each
+sun_term_jit = jax.jit(sun_term, static_argnames=("shadows",))
+
+
 def _occluded_directional(surf: Surface, direction, geom: Geometry):
     if surf.index is not None:
         from .accel import occluded_directional_indexed

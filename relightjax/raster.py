@@ -153,6 +153,7 @@ def _bin_pairs(c0, r0, nc, count, total, ntiles, ntx):
     return tri_sorted, tile_start, tile_count
 
 
+@jax.jit
 def _camera_coeffs(geom: Geometry, cam_c):
     nab, nbc, nca, ok = cone_coeffs(geom, cam_c)
     # (T, 13): the three edge normals, the unit normal, and the plane distance w - n.C (zero

@@ -44,9 +44,9 @@ from ..sampling import hemisphere_grid
 from ._card import card_pixels
 from ._crude import CrudeResult, crude_estimate
 from ._fit import LightFit, fit_lighting
-from ._indirect import hidden_sun, indirect_light
+from ._indirect import hidden_sun, hidden_sun_at, indirect_light, linearised_hidden
 from ._model import card_model, soft_occlusion
 from ._types import CardData, Indirect, NotIdentifiable
 
-__all__ = ["CardData", "Indirect", "NotIdentifiable", "card_pixels", "indirect_light", "hidden_sun", "card_model",
+__all__ = ["CardData", "Indirect", "NotIdentifiable", "card_pixels", "indirect_light", "hidden_sun", "hidden_sun_at", "linearised_hidden", "card_model",
            "soft_occlusion", "CrudeResult", "crude_estimate", "LightFit", "fit_lighting", "hemisphere_grid"]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import weakref
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +14,7 @@ import numpy as np
 
 from ..errors import SceneError
 from ..geometry import Geometry
-from ..irradiance import sun_term
+from ..irradiance import sun_term, sun_term_jit
 from ..lights import Lighting
 from ..raster import GBuffer
 from ..sampling import hemisphere_grid, spiral_cap
@@ -45,11 +46,24 @@ def refine_direction(s, data: CardData, geom: Geometry, radius_deg=4.0, n=256):
     return D[int(np.argmin(costs))].astype(np.float32)
 
 
+# the last grid's costs and weak references to the very objects they were computed from: the
+# crude estimate and the light fit after it search the same card's grid (a dead reference never
+# matches, so a new card that reuses a freed object's id is not mistaken for the old one, and
+# the cache keeps no scene alive)
+_last_grid: dict = {}
+
+
 def grid_search(data: CardData, geom: Geometry, up, n=1500, keep=4):
     """The best ``keep`` of ~``n`` hemisphere directions (linear light fit), at least 15 degrees
     apart: ``(dirs (keep, 3), terms (keep, M))``."""
-    dirs = hemisphere_grid(n, up)
-    terms, costs = terms_and_costs(dirs, data, geom)
+    key = (tuple(float(u) for u in up), int(n))
+    old = _last_grid.get("key")
+    if old is not None and old[0]() is data and old[1]() is geom and old[2] == key:
+        dirs, costs = _last_grid["value"]
+    else:
+        dirs = hemisphere_grid(n, up)
+        _, costs = terms_and_costs(dirs, data, geom)
+        _last_grid.update(key=(weakref.ref(data), weakref.ref(geom), key), value=(dirs, costs))
     order = np.argsort(costs)
     picked = []
     for i in order:  # the best few directions at least 15 degrees apart
@@ -57,7 +71,8 @@ def grid_search(data: CardData, geom: Geometry, up, n=1500, keep=4):
             break
         if all(np.dot(dirs[i], dirs[j]) < math.cos(math.radians(15)) for j in picked):
             picked.append(i)
-    return dirs[picked], terms[picked]
+    terms = terms_and_costs(dirs[picked], data, geom)[0] if picked else np.zeros((0, data.size), np.float32)
+    return dirs[picked], terms
 
 
 @dataclasses.dataclass
@@ -103,7 +118,7 @@ def crude_estimate(data: CardData, geom: Geometry, gb: GBuffer | None = None, sh
         s = refine_direction(dirs[0], data, geom, radius_deg=3.0).astype(float)
         method = "grid"
     s32 = jnp.asarray(s, jnp.float32)
-    term = np.asarray(sun_term(data.surf, s32, geom))
+    term = np.asarray(sun_term_jit(data.surf, s32, geom))
     w = np.asarray(data.weight) > 0
     y = np.asarray(data.L).T * np.pi / np.asarray(data.albedo)[None]
     shade = w & (term <= 0)

@@ -16,12 +16,12 @@ import optimistix as optx
 
 from ..errors import NumericalError
 from ..geometry import Geometry
-from ..irradiance import sun_term
+from ..irradiance import sun_term_jit
 from ..lights import Lighting, safe_normalize
 from ..shadow import orthonormal_basis
 from ._crude import grid_search, refine_direction
-from ._indirect import hidden_sun
-from ._model import card_model, linear_light_fit
+from ._indirect import hidden_sun_at, linearised_hidden
+from ._model import OCCLUDER_BLOCK, card_model, linear_light_fit
 from ._types import CardData, NotIdentifiable
 
 __all__ = ["LightFit", "fit_lighting", "param_index"]
@@ -88,26 +88,30 @@ def _chart(s0):
 
 
 def _residuals(y, args):
-    s0, width, w, data, geom, scale, hmap = args
+    s0, width, w, data, geom, n_blocks, scale, hmap = args
     s = _chart(s0)(y["t"])
-    pred = card_model(s, jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom, width, hmap, direction_only_jvp=True)
+    pred = card_model(s, jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom, width, hmap, direction_only_jvp=True,
+                      n_blocks=n_blocks)
     return (jnp.sqrt(w)[None, :] * (pred - data.L) / scale).reshape(-1)
 
 
 @eqx.filter_jit
-def _solve(y0, s0, width, w, data, geom, scale, hmap, rtol, max_steps):
+def _solve(y0, s0, width, w, data, geom, n_blocks, scale, hmap, rtol, max_steps):
     # the damped step through a QR of the (3 M, 8) Jacobian (optimistix's default). The 8 x 8 normal
     # equations (lx.Normal(lx.Cholesky())) were 6.5x faster a step on the demo card at the same
     # answer, but they square the condition number: in float32 the bounce-light card of
     # tests/test_calibrate.py then reached max_steps from every start (docs/performance.md)
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=rtol * 1e-2, linear_solver=lx.QR())
-    args = (s0, width, w, data, geom, scale, hmap)
+    args = (s0, width, w, data, geom, n_blocks, scale, hmap)
     sol = optx.least_squares(_residuals, solver, y0, args=args, max_steps=max_steps, throw=False)
     r = _residuals(sol.value, args)
-    return sol.value, sol.result, sol.stats["num_steps"], r
+    # the Jacobian at the solution (the covariance's, for the last solve of a fit): here rather than
+    # in a program of its own, which cost a second compile of the whole model
+    return sol.value, sol.result, sol.stats["num_steps"], r, _jacobian(sol.value, args)
 
 
 _CULL_DEG = 20.0
+_HOPS = 2  # recentred culls before a solve that keeps leaving its cone goes on every triangle
 # starts after the widest soft visibility: one within this angle of a better one is in its basin,
 # one whose cost is this many times the best's is not worth the rest of the schedule
 _SAME_BASIN_DEG = 1.0
@@ -121,13 +125,14 @@ def _angle(a, b) -> float:
 
 def _occluders(data: CardData, geom: Geometry, s0, width: float, cone_deg: float = _CULL_DEG):
     """The card data and the triangles that can shadow the card for a sun within ``cone_deg`` of
-    ``s0`` (a solve's reach; it is redone on every triangle if it goes further): a triangle is
+    ``s0`` (a solve's reach; a solve that goes further goes on from there with that direction's
+    occluders, and on every triangle after a few such moves): a triangle is
     dropped when no card point lies behind its plane as seen from the sun (and the sun is not
     within the cone of that plane), or when its bounding circle in light space is farther from
     the card's than the cone's sweep over their distance plus a soft-visibility margin. The soft
     occlusion is a product over triangles, so a dropped triangle changes nothing as long as it
     could not shadow the card. Returns ``(data, geom)`` with the pixels' own-triangle indices
-    remapped and the triangle set padded (:func:`_subset`)."""
+    remapped, the triangle set padded and its block count (:func:`_subset`)."""
     s0 = np.asarray(s0, np.float64)
     s0 = s0 / np.linalg.norm(s0)
     P = np.asarray(data.surf.position, np.float64)  # (3, M)
@@ -152,17 +157,20 @@ def _occluders(data: CardData, geom: Geometry, s0, width: float, cone_deg: float
     return _subset(data, geom, np.nonzero(keep)[0])
 
 
-def _bucket(n: int) -> int:
-    """The padded triangle count for ``n`` kept triangles: 8 times a power of two, so the
-    solver compiles once for all the occluder sets of a fit instead of once per set size."""
-    return 8 * (1 << max(math.ceil(math.log2(max(n, 1) / 8)), 0))
+def _padded_size(n: int) -> int:
+    """The triangle count every occluder set of a fit is padded to: the scene's, rounded up to a
+    whole number of :data:`OCCLUDER_BLOCK` (the solver loops over the kept blocks only, so one
+    compiled program serves every set)."""
+    return OCCLUDER_BLOCK * max(-(-n // OCCLUDER_BLOCK), 1)
 
 
 def _subset(data: CardData, geom: Geometry, idx):
-    """``(data, geom)`` keeping the triangles ``idx`` (ascending), padded to :func:`_bucket`
-    with degenerate triangles (zero area, normal and plane: :func:`soft_occlusion` skips them),
-    and the pixels' own-triangle indices remapped (-1 where their triangle is dropped)."""
-    pad = _bucket(len(idx)) - len(idx)
+    """``(data, geom, n_blocks)`` keeping the triangles ``idx`` (ascending) first, padded to
+    :func:`_padded_size` of the scene with degenerate triangles (zero area, normal and plane:
+    :func:`soft_occlusion` skips them); the pixels' own-triangle indices remapped (-1 where their
+    triangle is dropped); ``n_blocks`` the number of occluder blocks that hold the kept ones."""
+    size = _padded_size(geom.num_triangles)
+    pad = size - len(idx)
     sel = np.asarray(idx, np.int64)
 
     def take(a, fill=0):  # on the host: eager jnp ops here compiled once per set size
@@ -174,7 +182,8 @@ def _subset(data: CardData, geom: Geometry, idx):
     remap = np.full(geom.num_triangles + 1, -1, np.int32)
     remap[idx] = np.arange(len(idx), dtype=np.int32)
     surf = dataclasses.replace(data.surf, tri=jnp.asarray(remap[np.asarray(data.surf.tri)], jnp.int32))
-    return dataclasses.replace(data, surf=surf), sub
+    n_blocks = jnp.int32(max(-(-len(idx) // OCCLUDER_BLOCK), 1))
+    return dataclasses.replace(data, surf=surf), sub, n_blocks
 
 
 def _hidden_map(data: CardData, s0, geom: Geometry):
@@ -182,21 +191,50 @@ def _hidden_map(data: CardData, s0, geom: Geometry):
     ind = data.indirect
     if ind is None or ind.num_hidden == 0:
         return None
-    return _linearised_hidden(ind, jnp.asarray(s0, jnp.float32), geom)
+    return linearised_hidden(ind, jnp.asarray(s0, jnp.float32), geom)
 
 
-# the fit's host loop calls these a few dozen times with the same shapes: one compile each
-# (unjitted, every call ran op by op and the unrolled shadow test compiled op by op too)
-_linearised_hidden = eqx.filter_jit(lambda ind, s0, geom: hidden_sun(ind, None, geom, linearise_at=s0))
-_sun_term = eqx.filter_jit(sun_term)
-_hard_model = eqx.filter_jit(card_model)
+# the fit's host loop calls the sun term a few dozen times with the same shapes: one compile,
+# shared with the crude estimate and the diagnostics (unjitted, every call ran op by op)
+_sun_term = sun_term_jit
 
 
-@eqx.filter_jit
+def _hard_prediction(s, ambient, sun, data: CardData, geom: Geometry) -> np.ndarray:
+    """:func:`card_model` with hard visibility (gain 1), ``(3, M)`` float64, from the shared
+    compiled sun term and hidden-point map (a jitted hard card model was one more program)."""
+    s = jnp.asarray(s, jnp.float32)
+    term = np.asarray(_sun_term(data.surf, s, geom), np.float64)[None]
+    amb, E = np.asarray(ambient, np.float64)[:, None], np.asarray(sun, np.float64)[:, None]
+    ind = data.indirect
+    if ind is None:
+        irr = amb + E * term
+    else:
+        irr = amb * np.asarray(ind.sky, np.float64) + np.asarray(ind.bounce, np.float64) + E * (term + hidden_sun_at(ind, s, geom))
+    return np.asarray(data.albedo, np.float64)[:, None] / np.pi * irr
+
+
 def _jacobian(y, args):
     """``d residuals / d ravel(y)`` ``(3 M, 8)`` (forward mode: 8 parameters)."""
     flat, unravel = jax.flatten_util.ravel_pytree(y)
     return jax.jacfwd(lambda v: _residuals(unravel(v), args))(flat)
+
+
+def _rechart(J: np.ndarray, s0, t, index: dict) -> np.ndarray:
+    """``J`` (columns ``index["t"]`` the tangent coordinates of ``_chart(s0)`` at ``t``) with those
+    columns in the chart centred on the point itself, ``s = _chart(s0)(t)`` (its basis
+    ``orthonormal_basis(s)``, at ``t = 0``): ``J_t A`` with ``A = (ds/dt_old)^+ ds/dt_new``, exact
+    to first order, which is all a Jacobian is."""
+    s0 = np.asarray(s0, np.float64)
+    E = np.stack([np.asarray(e, np.float64) for e in orthonormal_basis(jnp.asarray(s0, jnp.float32))], 1)
+    u = s0 + E @ np.asarray(t, np.float64)
+    s = u / np.linalg.norm(u)
+    dsdt_old = (np.eye(3) - np.outer(s, s)) @ E / np.linalg.norm(u)
+    s32 = np.asarray(_chart(jnp.asarray(s0, jnp.float32))(jnp.asarray(t, jnp.float32)))
+    E_new = np.stack([np.asarray(e, np.float64) for e in orthonormal_basis(jnp.asarray(s32))], 1)
+    A = np.linalg.pinv(dsdt_old) @ E_new
+    out = J.copy()
+    out[:, index["t"]] = J[:, index["t"]] @ A
+    return out
 
 
 def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, up=(0.0, 0.0, 1.0),
@@ -217,8 +255,8 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     ``irls_rounds``: Cauchy reweighting rounds at each width; ``n_starts``: extra starts from
     the best distinct hemisphere-grid directions. Every start is solved at the widest width; only
     those that did not land within 1 degree of a better one and cost at most twice the best go
-    through the rest of the schedule. The solver compiles once per fit (occluder sets padded to
-    a few sizes), and the soft term's Jacobian is taken in the direction alone. Raises :class:`NotIdentifiable` when no card
+    through the rest of the schedule. The solver compiles once per fit (occluder sets padded to the
+    scene's size, the soft visibility looping over the kept blocks only), and the soft term's Jacobian is taken in the direction alone. Raises :class:`NotIdentifiable` when no card
     pixel is in direct sun under the fit, :class:`NumericalError` when every start failed.
     """
     if indirect == "none":
@@ -246,8 +284,9 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     starts = []
     if init is not None and init.num_suns:
         starts.append(np.asarray(init.sun_direction[0], np.float32))
-    grid_dirs, grid_terms = grid_search(data, geom, up, keep=max(int(n_starts), 0))
-    starts += [d for d in grid_dirs]
+    if n_starts > 0:
+        grid_dirs, _ = grid_search(data, geom, up, keep=int(n_starts))
+        starts += [d for d in grid_dirs]
     if not starts:
         raise ValueError("fit_lighting needs a start: give init (e.g. the crude estimate) or n_starts >= 1")
     good = w_data > 0
@@ -270,25 +309,35 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
             if rew:
                 w = reweight(r, w)
             hmap = _hidden_map(data, s0, geom)
-            d_sub, g_sub = _occluders(data, geom, s0, widths[0])
-            y1, result, n, r = _solve(y, s0, jnp.float32(width), w, d_sub, g_sub, scale, hmap, rtol, max_steps)
-            if _angle(_chart(s0)(y1["t"]), s0) > _CULL_DEG:  # moved beyond the culling cone: redo on all triangles
-                d_all, g_all = _subset(data, geom, np.arange(geom.num_triangles))
-                y1, result, n2, r = _solve(y, s0, jnp.float32(width), w, d_all, g_all, scale, hmap, rtol, max_steps)
+            d_sub, g_sub, nb = _occluders(data, geom, s0, widths[0])
+            y1, result, n, r, J = _solve(y, s0, jnp.float32(width), w, d_sub, g_sub, nb, scale, hmap, rtol, max_steps)
+            for hop in range(_HOPS + 1):
+                if _angle(_chart(s0)(y1["t"]), s0) <= _CULL_DEG:
+                    break
+                # moved beyond the culling cone: go on from where it got to, with the occluders of
+                # that direction (a cone of its own), or on every triangle after _HOPS such moves
+                s0 = _chart(s0)(y1["t"])
+                y = {**y1, "t": jnp.zeros(2, jnp.float32)}
+                hmap = _hidden_map(data, s0, geom)
+                d_sub, g_sub, nb = (_subset(data, geom, np.arange(geom.num_triangles)) if hop == _HOPS else
+                                    _occluders(data, geom, s0, widths[0]))
+                y1, result, n2, r, J = _solve(y, s0, jnp.float32(width), w, d_sub, g_sub, nb, scale, hmap, rtol,
+                                              max_steps)
                 n = n + n2
             y = y1
             steps += int(n)
             # recentre the chart on the new direction so t stays small (no drift, no pole)
+            chart = (s0, y["t"])  # the last solve's chart (its Jacobian's t columns)
             s0 = _chart(s0)(y["t"])
             y = {**y, "t": jnp.zeros(2, jnp.float32)}
-        return dict(y=y, s0=s0, w=w, r=r, cost=_select_cost(y, s0), result=result, steps=steps,
+        return dict(y=y, s0=s0, w=w, r=r, J=J, chart=chart, cost=_select_cost(y, s0), result=result, steps=steps,
                     ok=bool(result == optx.RESULTS.successful))
 
     def _select_cost(y, s0):
         # starts are compared on one footing: the unweighted mean per-pixel error of the hard
         # model (IRLS weights differ between starts, so their weighted costs do not compare)
-        pred = _hard_model(_chart(s0)(y["t"]), jnp.exp(y["la"]), jnp.exp(y["ls"]), 1.0, data, geom)
-        e = np.sqrt(np.sum((np.asarray(pred) - Lnp) ** 2, 0))[w_data > 0]
+        pred = _hard_prediction(_chart(s0)(y["t"]), np.exp(np.asarray(y["la"])), np.exp(np.asarray(y["ls"])), data, geom)
+        e = np.sqrt(np.sum((pred - Lnp) ** 2, 0))[w_data > 0]
         return float(np.mean(e))
 
     # every start through the widest soft visibility; a start that lands in the basin of a better
@@ -325,11 +374,10 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     if n_lit < max(10, int(0.01 * M)):
         raise NotIdentifiable(f"only {n_lit} calibration-card pixels are in direct sun under the best fit: "
                               "the sun direction and strength are not identifiable from this photo")
-    # uncertainty at the final width, with the final robust weights
-    d_sub, g_sub = _occluders(data, geom, s0, widths[0])
-    args = (s0, jnp.float32(widths[-1]), w, d_sub, g_sub, scale, _hidden_map(data, s0, geom))
+    # uncertainty at the final width, with the final robust weights: the last solve's Jacobian at
+    # its solution, its direction columns taken to the chart centred on that solution
     index = param_index(y)
-    J = np.asarray(_jacobian(y, args), np.float64) * float(scale)
+    J = _rechart(np.asarray(best["J"], np.float64), *best["chart"], index) * float(scale)
     r = np.asarray(best["r"], np.float64) * float(scale)
     dof = max(len(r) - J.shape[1], 1)
     sigma2 = float(np.sum(r ** 2) / dof)

@@ -5,6 +5,7 @@ transport's host ray caster), not a kernel of their own."""
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,7 +18,7 @@ from ..sampling import cosine_directions
 from ..transport import RayCaster
 from ._types import CardData, Indirect
 
-__all__ = ["indirect_light", "hidden_sun"]
+__all__ = ["indirect_light", "hidden_sun", "linearised_hidden", "hidden_sun_at"]
 
 
 def _gather(P, N, k, seed, caster, look):
@@ -110,7 +111,7 @@ def indirect_light(data: CardData, photo, gb: GBuffer, geom: Geometry, camera, c
         """Photo radiance at hit points the camera sees (same triangle, same side, a usable pixel)."""
         hit = tri >= 0
         Hw = geom.to_world(H)
-        uv = np.asarray(camera.project(jnp.asarray(Hw)))
+        uv = camera.project_host(Hw)
         zc = (Hw @ camera.R.T + camera.t)[:, 2]
         ui, vi = np.round(uv[:, 0]), np.round(uv[:, 1])
         fin = np.isfinite(ui) & np.isfinite(vi)
@@ -206,3 +207,17 @@ def hidden_sun(ind: Indirect, s, geom: Geometry, linearise_at=None):
     # (rgb, xyz, M): G[c, :, p] = sum_q w_cq g_q
     G = jax.vmap(lambda wc: jax.ops.segment_sum((wc[None] * g).T, ind.hid_pix, num_segments=M).T)(ind.hid_w)
     return G
+
+
+# the host-side callers' hidden-point sun terms (the light fit, its diagnostics, the direction
+# uncertainty): one compiled program for all (eager, every call ran op by op)
+linearised_hidden = eqx.filter_jit(lambda ind, s0, geom: hidden_sun(ind, None, geom, linearise_at=s0))
+
+
+def hidden_sun_at(ind: Indirect, s, geom: Geometry) -> np.ndarray:
+    """:func:`hidden_sun` exactly at ``s``, ``(3, M)`` float64 on the host, through
+    :data:`linearised_hidden`: linearised at ``s`` itself, the frozen visibility and cosine clamp
+    are ``s``'s own, so ``s . G`` is the exact term (and no second program is compiled)."""
+    s32 = jnp.asarray(s, jnp.float32)
+    G = np.asarray(linearised_hidden(ind, s32, geom), np.float64)
+    return np.einsum("x,cxp->cp", np.asarray(s32, np.float64), G)

@@ -18,19 +18,10 @@ from ._types import CardData
 __all__ = ["soft_occlusion", "card_model", "linear_light_fit", "linear_light_costs"]
 
 
-def soft_occlusion(points: Float[Array, "3 M"], direction: Float[Array, "3"], geom: Geometry, width,
-                   ignore_tri=None) -> Float[Array, " M"]:
-    """Differentiable occlusion toward a sun, in [0, 1]; the hard test as ``width -> 0``.
-
-    Light-space signed distance of the point's projection to each occluder's nearest edge
-    (positive inside), through a logistic of ``width`` (internal units): the shadow edge gets a
-    smooth ramp whose position moves with the direction, so the gradient w.r.t. the sun is
-    non-zero near shadow edges. The plane-side test (is the triangle between point and sun) is
-    kept hard: it only changes where a point crosses an occluder's plane.
-    """
-    d = direction
-    e1, e2 = orthonormal_basis(d)
-    V = jnp.stack([geom.v0, geom.v1, geom.v2])  # (3, T, 3)
+def _visible_through(points, d, e1, e2, v0, v1, v2, normal, plane, width, tri_ids, ignore_tri):
+    """``prod_t (1 - inside_t)`` ``(M,)`` over the triangles given (``(C, 3)`` arrays, their
+    indices ``tri_ids (C,)``): the soft visibility through these occluders alone."""
+    V = jnp.stack([v0, v1, v2])  # (3, C, 3)
     X = V @ e1
     Y = V @ e2
     Xn, Yn = jnp.roll(X, -1, 0), jnp.roll(Y, -1, 0)
@@ -40,23 +31,63 @@ def soft_occlusion(points: Float[Array, "3 M"], direction: Float[Array, "3"], ge
     elen = jnp.where(elen > 0, elen, 1.0)
     qx = e1 @ points
     qy = e2 @ points
-    # (3 edges, T, M) signed distances
+    # (3 edges, C, M) signed distances
     dist = s[None, :, None] * ((X[..., None] - qx) * (Yn[..., None] - qy) - (Y[..., None] - qy) * (Xn[..., None] - qx)) / elen[..., None]
     # a smooth minimum over the three edges (log-sum-exp at the same width) keeps the gradient
     # continuous where the nearest edge changes
     smin = -width * jax.nn.logsumexp(-dist / width, axis=0)
-    inside = jax.nn.sigmoid(smin / width)  # (T, M)
-    nd = geom.normal @ d
-    front = jax.lax.stop_gradient((geom.plane[:, None] - geom.normal @ points) * jnp.sign(nd)[:, None] > 0)
+    inside = jax.nn.sigmoid(smin / width)  # (C, M)
+    nd = normal @ d
+    front = jax.lax.stop_gradient((plane[:, None] - normal @ points) * jnp.sign(nd)[:, None] > 0)
     use = front & (jnp.abs(area2) > 0)[:, None]
     if ignore_tri is not None:
-        use = use & (jnp.arange(geom.num_triangles)[:, None] != ignore_tri[None, :])
-    vis = jnp.prod(jnp.where(use, 1.0 - inside, 1.0), axis=0)
+        use = use & (tri_ids[:, None] != ignore_tri[None, :])
+    return jnp.prod(jnp.where(use, 1.0 - inside, 1.0), axis=0)
+
+
+# occluder blocks of the chunked soft occlusion (``n_blocks``): the light fit pads its occluder
+# sets to one size and loops over this many triangles at a time, so one compiled solver serves
+# every occluder set of a fit and a step costs what the set holds
+OCCLUDER_BLOCK = 8
+
+
+def soft_occlusion(points: Float[Array, "3 M"], direction: Float[Array, "3"], geom: Geometry, width,
+                   ignore_tri=None, n_blocks=None) -> Float[Array, " M"]:
+    """Differentiable occlusion toward a sun, in [0, 1]; the hard test as ``width -> 0``.
+
+    Light-space signed distance of the point's projection to each occluder's nearest edge
+    (positive inside), through a logistic of ``width`` (internal units): the shadow edge gets a
+    smooth ramp whose position moves with the direction, so the gradient w.r.t. the sun is
+    non-zero near shadow edges. The plane-side test (is the triangle between point and sun) is
+    kept hard: it only changes where a point crosses an occluder's plane. Degenerate triangles
+    (zero light-space area) occlude nothing.
+
+    ``n_blocks`` (an int32 scalar, may be traced): only the first ``n_blocks *``
+    :data:`OCCLUDER_BLOCK` triangles are occluders, visited a block at a time by a loop whose trip
+    count is not part of the compiled program (the triangle count must be a multiple of the block).
+    """
+    d = direction
+    e1, e2 = orthonormal_basis(d)
+    if n_blocks is None:
+        vis = _visible_through(points, d, e1, e2, geom.v0, geom.v1, geom.v2, geom.normal, geom.plane, width,
+                               jnp.arange(geom.num_triangles), ignore_tri)
+        return 1.0 - vis
+    B = OCCLUDER_BLOCK
+    if geom.num_triangles % B:
+        raise ValueError(f"soft_occlusion(n_blocks=...) needs a triangle count that is a multiple of {B}, "
+                         f"got {geom.num_triangles}")
+
+    def block(k, vis):
+        take = lambda a: jax.lax.dynamic_slice_in_dim(a, k * B, B, 0)  # noqa: E731
+        return vis * _visible_through(points, d, e1, e2, take(geom.v0), take(geom.v1), take(geom.v2),
+                                      take(geom.normal), take(geom.plane), width, k * B + jnp.arange(B), ignore_tri)
+
+    vis = jax.lax.fori_loop(0, n_blocks, block, jnp.ones(points.shape[1], points.dtype))
     return 1.0 - vis
 
 
-def _soft_term_plain(s, n, pts, tri, width, geom):
-    return jnp.maximum(s @ n, 0.0) * (1.0 - soft_occlusion(pts, s, geom, width, tri))
+def _soft_term_plain(s, n, pts, tri, width, geom, n_blocks=None):
+    return jnp.maximum(s @ n, 0.0) * (1.0 - soft_occlusion(pts, s, geom, width, tri, n_blocks))
 
 
 _soft_term_in_s = jax.custom_jvp(_soft_term_plain)
@@ -65,32 +96,37 @@ _soft_term_in_s = jax.custom_jvp(_soft_term_plain)
 @_soft_term_in_s.defjvp
 def _soft_term_in_s_jvp(primals, tangents):
     """``max(0, n.s) (1 - soft_occlusion)`` ``(M,)`` differentiated in ``s`` alone (the tangents
-    of the card, the mesh and the width are ignored): linearised once with the three tangents of
-    ``s``, any tangent is mapped through that ``(M, 3)`` Jacobian, so ``jacfwd`` over the fit's 8
-    parameters (of which only the direction's 2 reach this term) costs 3 passes through the soft
-    occlusion instead of 8."""
-    s, n, pts, tri, width, geom = primals
-    y, lin = jax.linearize(lambda d: _soft_term_plain(d, n, pts, tri, width, geom), s)
-    J = jax.vmap(lin, out_axes=1)(jnp.eye(3, dtype=s.dtype))  # (M, 3)
+    of the card, the mesh, the width and the block count are ignored): linearised once with the
+    three tangents of ``s``, any tangent is mapped through that ``(M, 3)`` Jacobian, so
+    ``jacfwd`` over the fit's 8 parameters (of which only the direction's 2 reach this term)
+    costs 3 passes through the soft occlusion instead of 8."""
+    s, n, pts, tri, width, geom, n_blocks = primals
+    f = lambda d: _soft_term_plain(d, n, pts, tri, width, geom, n_blocks)  # noqa: E731
+    # the primal does not depend on the batched tangents, so vmap keeps it (and its loop) unbatched
+    y, J = jax.vmap(lambda t: jax.jvp(f, (s,), (t,)), out_axes=(None, 1))(jnp.eye(3, dtype=s.dtype))
     return y, J @ tangents[0]
 
 
 def card_model(s: Float[Array, "3"], ambient: Float[Array, "3"], sun: Float[Array, "3"], gain, data: CardData,
-               geom: Geometry, width=None, hidden_map=None, direction_only_jvp: bool = False) -> Float[Array, "3 M"]:
+               geom: Geometry, width=None, hidden_map=None, direction_only_jvp: bool = False,
+               n_blocks=None) -> Float[Array, "3 M"]:
     """Predicted card values ``gain * rho/pi * (I_a + E max(0, n.s) V)``, ``(3, M)``; with the
     data's :class:`Indirect` light ``gain * rho/pi * (I_a sky + bounce + E (max(0, n.s) V + hidden(s)))``.
     ``width=None`` uses hard visibility; ``hidden_map`` the hidden points' sun term linearised
     (:func:`hidden_sun` with ``linearise_at``), else it is evaluated exactly at ``s``.
     ``direction_only_jvp``: the soft term's derivatives are taken in ``s`` only (the card and
-    mesh held constant; what the light fit needs, at a third of the cost of its Jacobian)."""
+    mesh held constant; what the light fit needs, at a third of the cost of its Jacobian).
+    ``n_blocks``: the soft visibility over the first ``n_blocks`` occluder blocks only
+    (:func:`soft_occlusion`)."""
     n = data.surf.normal
     cos = jnp.maximum(s @ n, 0.0)
     if width is None:
         term = sun_term(data.surf, s, geom)
     elif direction_only_jvp:
-        term = _soft_term_in_s(s, data.surf.normal, data.surf.position, data.surf.tri, jnp.asarray(width, s.dtype), geom)
+        term = _soft_term_in_s(s, data.surf.normal, data.surf.position, data.surf.tri, jnp.asarray(width, s.dtype), geom,
+                               n_blocks)
     else:
-        term = cos * (1.0 - soft_occlusion(data.surf.position, s, geom, width, data.surf.tri))
+        term = cos * (1.0 - soft_occlusion(data.surf.position, s, geom, width, data.surf.tri, n_blocks))
     ind = data.indirect
     if ind is None:
         irr = ambient[:, None] + sun[:, None] * term[None, :]

@@ -15,7 +15,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from ..calibrate import CardData, LightFit, NotIdentifiable, fit_lighting, hidden_sun
+from ..calibrate import CardData, LightFit, NotIdentifiable, fit_lighting, hidden_sun_at, linearised_hidden
 from ..geometry import Geometry
 from ..lights import Lighting
 from . import diagnostics as dg
@@ -60,7 +60,7 @@ def _design(data: CardData, geom: Geometry, s):
         sky, bounce, hid = np.ones_like(L), np.zeros_like(L), np.zeros_like(L)
     else:
         sky, bounce = np.asarray(ind.sky, np.float64), np.asarray(ind.bounce, np.float64)
-        hid = np.asarray(hidden_sun(ind, s32, geom), np.float64)
+        hid = hidden_sun_at(ind, s32, geom)
     y = np.pi * L / rho[:, None] - bounce
     X = np.stack([sky, term[None] + hid], -1)  # (3, M, 2)
     return y, X, rho
@@ -108,7 +108,7 @@ def card_direction_pieces(fit: LightFit, data: CardData, geom: Geometry) -> dict
     ind = data.indirect
     M = data.size
     G = (np.zeros((3, 3, M)) if ind is None else
-         np.asarray(hidden_sun(ind, None, geom, linearise_at=jnp.asarray(s, jnp.float32)), np.float64))
+         np.asarray(linearised_hidden(ind, jnp.asarray(s, jnp.float32), geom), np.float64))
     used = np.asarray(fit.weight) > 0  # faces excluded, pixels dropped: no edge information from them
     flips, lit = dg.edge_resolution(data.surf, geom, s, mask=used)
     pix = np.asarray(data.pixels)
@@ -321,6 +321,8 @@ def fit_card(data: CardData, geom: Geometry, init: Lighting | None = None, up=(0
     fit = fit_lighting(data, geom, init=init, up=up, angular_diameter_deg=angular_diameter_deg, **fit_kw)
     data2, o = faces_check(fit.sun_direction, data)
     if o["excluded"]:
+        # the refit searches the grid again: with the face gone the basins change (the black-face
+        # test's first fit had every start in a wrong one), so the first fit's starts do not carry over
         fit = fit_lighting(data2, geom, init=fit.lighting, up=up, angular_diameter_deg=angular_diameter_deg, **fit_kw)
         data = data2
     unc = card_direction_uncertainty(fit, data, geom)

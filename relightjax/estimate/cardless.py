@@ -145,7 +145,7 @@ def photo_gather(photo, usable, gb: GBuffer, geom: Geometry, camera, pix, rays: 
     val[hit] = med[tp[hit]]
     if hit.any():
         wpts = np.asarray(geom.to_world(loc[hit]), np.float64)
-        uv = np.asarray(camera.project(jnp.asarray(wpts)))
+        uv = camera.project_host(wpts)
         pc = wpts @ np.asarray(camera.R).T + np.asarray(camera.t)
         H, W = gb.shape
         ui, vi = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)

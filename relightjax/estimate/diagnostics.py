@@ -26,11 +26,10 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..irradiance import sun_term
+from ..irradiance import sun_term_jit
 from ..shadow import orthonormal_basis
 
 __all__ = ["EDGE_PX", "FAMILY_DEG", "chart_basis", "sun_term_jit", "sandwich_covariance", "edge_resolution",
@@ -49,7 +48,6 @@ FAMILY_DEG = 10.0  # a direction axis this uncertain (1 sigma) is "not identifie
 TILE = 16
 H_DEG = 2.0  # the sun step of edge_resolution: edges move a few pixels (sub-pixel steps flip too few to count)
 
-sun_term_jit = jax.jit(sun_term, static_argnames=("shadows",))  # compiled once for every host-side fit here
 
 
 def tiles_of(pix: np.ndarray, tile: int = TILE) -> np.ndarray:
@@ -257,7 +255,7 @@ def outlier_faces(data, geom, s, face, names, threshold: float = 0.25, min_pixel
     ``max_rounds`` faces. Faces whose pixels were mostly dropped already (clipped, non-finite:
     ``raw_weight`` zero) are reported as ``clipped``. Returns ``{"excluded": [names], "scores":
     {name: score}, "clipped_faces": [names], "weight": (M,) new weights}``."""
-    from ..calibrate import hidden_sun
+    from ..calibrate import hidden_sun_at
 
     w = np.asarray(data.weight, np.float64).copy()
     L = np.asarray(data.L, np.float64)
@@ -268,7 +266,7 @@ def outlier_faces(data, geom, s, face, names, threshold: float = 0.25, min_pixel
         sky, bounce, hid = np.ones_like(L), np.zeros_like(L), np.zeros_like(L)
     else:
         sky, bounce = np.asarray(ind.sky, np.float64), np.asarray(ind.bounce, np.float64)
-        hid = np.asarray(hidden_sun(ind, jnp.asarray(s, jnp.float32), geom), np.float64)
+        hid = hidden_sun_at(ind, s, geom)
     y = np.pi * L / rho[:, None] - bounce
     faces = [f for f in np.unique(face) if f >= 0]
     clipped = []
