@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -95,13 +96,39 @@ def _residuals(y, args):
     return (jnp.sqrt(w)[None, :] * (pred - data.L) / scale).reshape(-1)
 
 
+class _LevenbergMarquardt(optx.AbstractGaussNewton):
+    """optimistix's Levenberg-Marquardt (its damped Newton descent and classical trust region),
+    which also stops once the Gauss-Newton step at the accepted point would move the parameters
+    by less than ``sigma_frac`` of their 1-sigma uncertainty (``|Q^T r|^2 < sigma_frac^2 |r|^2 /
+    dof``: the step's length in the metric ``J^T J / sigma^2``, sigma^2 = ``|r|^2 / dof``). In
+    float32 the Cauchy test alone kept a converged solve going for ~10 more steps: each tried a
+    step whose loss change was rounding noise, was rejected, and shrank the trust region 4x until
+    the step was too small to change anything."""
+
+    rtol: float
+    atol: float
+    norm: Callable = optx.max_norm
+    descent: optx.DampedNewtonDescent = optx.DampedNewtonDescent(linear_solver=lx.QR())
+    search: optx.ClassicalTrustRegion = optx.ClassicalTrustRegion()
+    verbose: Callable = lambda **kw: None  # noqa: E731
+    sigma_frac: float = 0.03
+
+    def terminate(self, fn, y, args, options, state, tags):
+        J = state.f_info.jac.as_matrix()  # (3 M, 8): the linearised residuals at the accepted point
+        r = state.f_info.residual
+        qtr = jnp.linalg.qr(J, mode="reduced")[0].T @ r
+        dof = max(r.size - J.shape[1], 1)
+        small = jnp.sum(qtr ** 2) * dof < self.sigma_frac ** 2 * jnp.sum(r ** 2)
+        return state.terminate | (small & (state.num_accepted_steps > 0)), state.result
+
+
 @eqx.filter_jit
 def _solve(y0, s0, width, w, data, geom, n_blocks, scale, hmap, rtol, max_steps):
     # the damped step through a QR of the (3 M, 8) Jacobian (optimistix's default). The 8 x 8 normal
     # equations (lx.Normal(lx.Cholesky())) were 6.5x faster a step on the demo card at the same
     # answer, but they square the condition number: in float32 the bounce-light card of
     # tests/test_calibrate.py then reached max_steps from every start (docs/performance.md)
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=rtol * 1e-2, linear_solver=lx.QR())
+    solver = _LevenbergMarquardt(rtol=rtol, atol=rtol * 1e-2)
     args = (s0, width, w, data, geom, n_blocks, scale, hmap)
     sol = optx.least_squares(_residuals, solver, y0, args=args, max_steps=max_steps, throw=False)
     r = _residuals(sol.value, args)
