@@ -1,5 +1,7 @@
 """Light estimation: model gradients, recovery of a known lighting, robustness, identifiability."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -274,3 +276,131 @@ def test_bounce_light_fit_recovers_the_sun_where_the_papers_model_does_not(bounc
     assert np.all(np.asarray(old.lighting.ambient) > 1.15 * np.asarray(TRUE.ambient))
     with pytest.raises(ValueError):
         fit_lighting(data, geom, indirect="ground")  # the data carry the 'scene' gather
+
+
+# ------------------------------------------------------------- the fit's one compiled solver
+@pytest.fixture(scope="module")
+def split():
+    """The card scene with its ground split into 4 x 4 quads: 37 triangles, five occluder blocks."""
+    g = np.linspace(-2, 2, 5)
+    gv = np.array([[x, y, 0.0] for y in g for x in g])  # one part: 5 x 5 corners, 32 triangles
+    k = lambda i, j: 5 * j + i  # noqa: E731
+    gf = np.array([f for j in range(4) for i in range(4) for f in
+                   ([k(i, j), k(i + 1, j), k(i + 1, j + 1)], [k(i, j), k(i + 1, j + 1), k(i, j + 1)])])
+    card = shapes.calibration_card_gnomon(0.0, 0.0, size=0.3)
+    V, F, P = concat((gv, gf), (np.asarray(card.vertices), np.asarray(card.faces)))
+    geom = prepare_geometry(V, F, P)
+    _, _, data = synthetic(geom)
+    return geom, dataclasses.replace(data, indirect=None)
+
+
+def test_blocked_soft_occlusion_is_the_product_over_the_kept_blocks(split):
+    """The light fit pads every occluder set to one size and visits only its first ``n_blocks``
+    blocks of 8: over all blocks that is the plain soft occlusion (the padding is degenerate and
+    occludes nothing); over one block holding 8 chosen triangles, the plain soft occlusion of a
+    geometry of those 8 alone."""
+    from relightjax.calibrate._fit import _subset
+    from relightjax.calibrate._model import OCCLUDER_BLOCK
+
+    geom, data = split
+    width = jnp.float32(3 * data.footprint)
+    s = jnp.asarray(SUN, jnp.float32)
+    T = geom.num_triangles
+    d_all, g_all, nb_all = _subset(data, geom, np.arange(T))
+    assert g_all.num_triangles % OCCLUDER_BLOCK == 0 and int(nb_all) == -(-T // OCCLUDER_BLOCK) == 5
+    plain = np.asarray(soft_occlusion(data.surf.position, s, geom, width, data.surf.tri))
+    blocked = np.asarray(soft_occlusion(d_all.surf.position, s, g_all, width, d_all.surf.tri, n_blocks=nb_all))
+    assert np.sum(plain > 0.1) >= 20  # the fin shadows part of the card: the comparison is not of zeros
+    np.testing.assert_allclose(blocked, plain, atol=2e-6)
+    # the card's triangles (the fin among them) and three of the ground's: one block
+    card_tris = np.nonzero(np.asarray(geom.part) == 1)[0]
+    idx = np.sort(np.r_[np.arange(OCCLUDER_BLOCK - len(card_tris)), card_tris])
+    d8, g8, nb8 = _subset(data, geom, idx)
+    assert int(nb8) == 1
+    first = np.asarray(soft_occlusion(d8.surf.position, s, g8, width, d8.surf.tri, n_blocks=nb8))
+    sub = dataclasses.replace(geom, **{k: getattr(geom, k)[idx] for k in
+                                      ("v0", "v1", "v2", "normal", "plane", "part", "orient")})
+    own = np.asarray(data.surf.tri)
+    pos = np.searchsorted(idx, own)
+    tri8 = np.where(np.isin(own, idx), pos, -1).astype(np.int32)
+    ref = np.asarray(soft_occlusion(data.surf.position, s, sub, width, jnp.asarray(tri8)))
+    assert np.sum(ref > 0.1) >= 20
+    np.testing.assert_allclose(first, ref, atol=2e-6)
+
+
+def test_the_solver_compiles_once_for_occluder_sets_of_different_sizes(split):
+    """Two occluder sets of one card, one block and all five: one traced solver program (the
+    sets used to be padded to 8, 16 or 32 triangles, one compile each)."""
+    from jax._src import monitoring
+
+    from relightjax.calibrate import _fit
+
+    geom, data = split
+    traces = []
+
+    def listen(e, d, fun_name=None, **k):
+        if e.endswith("jaxpr_trace_duration"):
+            traces.append(fun_name)
+
+    s0 = jnp.asarray(SUN, jnp.float32)
+    y0 = {"t": jnp.zeros(2, jnp.float32), "la": jnp.log(jnp.asarray(TRUE.ambient)),
+          "ls": jnp.log(jnp.asarray(TRUE.sun_irradiance[0]))}
+    w = jnp.asarray(data.weight)
+    sizes = []
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        for idx in (np.arange(_fit.OCCLUDER_BLOCK), np.arange(geom.num_triangles)):
+            d_sub, g_sub, nb = _fit._subset(data, geom, idx)
+            sizes.append(int(nb))
+            out = _fit._solve(y0, s0, jnp.float32(3 * data.footprint), w, d_sub, g_sub, nb, jnp.float32(0.1), None,
+                              1e-6, 50)
+            assert np.all(np.isfinite(np.asarray(out[3])))
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+    assert sizes == [1, 5]
+    assert traces.count("_solve") == 1, traces
+
+
+def test_hidden_sun_at_is_the_exact_hidden_term(bounce):
+    """``hidden_sun_at(s)`` goes through the map linearised at ``s`` itself: there the frozen
+    visibility and cosine clamp are s's own, so it is the exact hidden-point sun term."""
+    from relightjax.calibrate import hidden_sun, hidden_sun_at
+
+    geom, _, _, data = bounce
+    ind = data.indirect
+    assert ind.num_hidden > 0
+    for d in (SUN, [0.3, -0.5, 0.8], [-0.7, 0.1, 0.3]):
+        s = np.asarray(d, np.float64) / np.linalg.norm(d)
+        exact = np.asarray(hidden_sun(ind, jnp.asarray(s, jnp.float32), geom), np.float64)
+        assert exact.max() > 0
+        np.testing.assert_allclose(hidden_sun_at(ind, s, geom), exact, rtol=1e-5, atol=1e-7 * exact.max())
+
+
+def test_the_covariance_jacobian_is_taken_to_the_chart_of_the_answer(scene):
+    """The fit's covariance uses the last solve's Jacobian, whose direction columns are in that
+    solve's chart at ``t``; mapped by ``_rechart`` they are the Jacobian in the chart centred on
+    the answer (checked at a ``t`` of a few degrees, where the two charts differ visibly)."""
+    from relightjax.calibrate import _fit
+
+    geom, _, _, data = scene
+    s0 = jnp.asarray(SUN, jnp.float32)
+    t = jnp.asarray([0.04, -0.03], jnp.float32)
+    y = {"t": t, "la": jnp.log(jnp.asarray(TRUE.ambient)), "ls": jnp.log(jnp.asarray(TRUE.sun_irradiance[0]))}
+    width = jnp.float32(9 * data.footprint)
+    w = jnp.asarray(data.weight)
+    jac = jax.jit(_fit._jacobian)
+
+    def args_at(c):
+        d_sub, g_sub, nb = _fit._subset(data, geom, np.arange(geom.num_triangles))
+        return (c, width, w, d_sub, g_sub, nb, jnp.float32(0.1), None)
+
+    J_old = np.asarray(jac(y, args_at(s0)), np.float64)
+    s1 = _fit._chart(s0)(t)
+    J_new = np.asarray(jac({**y, "t": jnp.zeros(2, jnp.float32)}, args_at(s1)), np.float64)
+    index = _fit.param_index(y)
+    mapped = _fit._rechart(J_old, s0, t, index)
+    cols = index["t"]
+    assert np.linalg.norm(J_old[:, cols] - J_new[:, cols]) > 0.01 * np.linalg.norm(J_new[:, cols])
+    np.testing.assert_allclose(mapped[:, cols], J_new[:, cols], rtol=0, atol=2e-3 * np.abs(J_new[:, cols]).max())
+    rest = np.setdiff1d(np.arange(J_new.shape[1]), cols)  # the intensities' columns: the same point, the same
+    np.testing.assert_allclose(mapped[:, rest], J_new[:, rest], rtol=0, atol=1e-4 * np.abs(J_new[:, rest]).max())

@@ -21,6 +21,10 @@ def test_project_matches_opencv(dist):
     ref, _ = cv2.projectPoints(pts, rvec, cam.t, cam.K, cam.dist if cam.dist.size else None)
     err = np.linalg.norm(ours - ref.reshape(-1, 2), axis=1)
     assert err.max() < 0.01
+    # the host-side NumPy projection (float64): the same model, to OpenCV's own rounding
+    host = cam.project_host(pts)
+    assert host.dtype == np.float64
+    assert np.linalg.norm(host - ref.reshape(-1, 2), axis=1).max() < 1e-6
 
 
 @pytest.mark.parametrize("dist", DISTORTIONS)
