@@ -331,7 +331,7 @@ def test_blocked_soft_occlusion_is_the_product_over_the_kept_blocks(split):
 def test_the_solver_compiles_once_for_occluder_sets_of_different_sizes(split):
     """Two occluder sets of one card, one block and all five: one traced solver program (the
     sets used to be padded to 8, 16 or 32 triangles, one compile each)."""
-    from jax._src import monitoring
+    from jax import monitoring
 
     from relightjax.calibrate import _fit
 
