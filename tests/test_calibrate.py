@@ -401,6 +401,7 @@ def test_the_covariance_jacobian_is_taken_to_the_chart_of_the_answer(scene):
     mapped = _fit._rechart(J_old, s0, t, index)
     cols = index["t"]
     assert np.linalg.norm(J_old[:, cols] - J_new[:, cols]) > 0.01 * np.linalg.norm(J_new[:, cols])
-    np.testing.assert_allclose(mapped[:, cols], J_new[:, cols], rtol=0, atol=2e-3 * np.abs(J_new[:, cols]).max())
+    # float32 Jacobians: measured 2.3e-7 of the largest entry, against 1.8e-2 unmapped
+    np.testing.assert_allclose(mapped[:, cols], J_new[:, cols], rtol=0, atol=1e-5 * np.abs(J_new[:, cols]).max())
     rest = np.setdiff1d(np.arange(J_new.shape[1]), cols)  # the intensities' columns: the same point, the same
-    np.testing.assert_allclose(mapped[:, rest], J_new[:, rest], rtol=0, atol=1e-4 * np.abs(J_new[:, rest]).max())
+    np.testing.assert_allclose(mapped[:, rest], J_new[:, rest], rtol=0, atol=1e-6 * np.abs(J_new[:, rest]).max())

@@ -48,5 +48,5 @@ from ._indirect import hidden_sun, hidden_sun_at, indirect_light, linearised_hid
 from ._model import card_model, soft_occlusion
 from ._types import CardData, Indirect, NotIdentifiable
 
-__all__ = ["CardData", "Indirect", "NotIdentifiable", "card_pixels", "indirect_light", "hidden_sun", "hidden_sun_at", "linearised_hidden", "card_model",
-           "soft_occlusion", "CrudeResult", "crude_estimate", "LightFit", "fit_lighting", "hemisphere_grid"]
+__all__ = ["CardData", "Indirect", "NotIdentifiable", "card_pixels", "indirect_light", "hidden_sun", "hidden_sun_at",
+           "linearised_hidden", "card_model", "soft_occlusion", "CrudeResult", "crude_estimate", "LightFit", "fit_lighting", "hemisphere_grid"]

@@ -53,9 +53,9 @@ def refine_direction(s, data: CardData, geom: Geometry, radius_deg=4.0, n=256):
 _last_grid: dict = {}
 
 
-def grid_search(data: CardData, geom: Geometry, up, n=1500, keep=4):
+def grid_search(data: CardData, geom: Geometry, up, n=1500, keep=4) -> np.ndarray:
     """The best ``keep`` of ~``n`` hemisphere directions (linear light fit), at least 15 degrees
-    apart: ``(dirs (keep, 3), terms (keep, M))``."""
+    apart, ``(keep, 3)``."""
     key = (tuple(float(u) for u in up), int(n))
     old = _last_grid.get("key")
     if old is not None and old[0]() is data and old[1]() is geom and old[2] == key:
@@ -71,8 +71,7 @@ def grid_search(data: CardData, geom: Geometry, up, n=1500, keep=4):
             break
         if all(np.dot(dirs[i], dirs[j]) < math.cos(math.radians(15)) for j in picked):
             picked.append(i)
-    terms = terms_and_costs(dirs[picked], data, geom)[0] if picked else np.zeros((0, data.size), np.float32)
-    return dirs[picked], terms
+    return dirs[picked]
 
 
 @dataclasses.dataclass
@@ -114,7 +113,7 @@ def crude_estimate(data: CardData, geom: Geometry, gb: GBuffer | None = None, sh
         s = s / np.linalg.norm(s)
         method = "shadow"
     else:
-        dirs, _ = grid_search(data, geom, up, keep=1)
+        dirs = grid_search(data, geom, up, keep=1)
         s = refine_direction(dirs[0], data, geom, radius_deg=3.0).astype(float)
         method = "grid"
     s32 = jnp.asarray(s, jnp.float32)

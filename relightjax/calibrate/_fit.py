@@ -22,7 +22,7 @@ from ..lights import Lighting, safe_normalize
 from ..shadow import orthonormal_basis
 from ._crude import grid_search, refine_direction
 from ._indirect import hidden_sun_at, linearised_hidden
-from ._model import OCCLUDER_BLOCK, card_model, linear_light_fit
+from ._model import OCCLUDER_BLOCK, card_model, card_radiance, linear_light_fit
 from ._types import CardData, NotIdentifiable
 
 __all__ = ["LightFit", "fit_lighting", "param_index"]
@@ -230,14 +230,9 @@ def _hard_prediction(s, ambient, sun, data: CardData, geom: Geometry) -> np.ndar
     """:func:`card_model` with hard visibility (gain 1), ``(3, M)`` float64, from the shared
     compiled sun term and hidden-point map (a jitted hard card model was one more program)."""
     s = jnp.asarray(s, jnp.float32)
-    term = np.asarray(_sun_term(data.surf, s, geom), np.float64)[None]
-    amb, E = np.asarray(ambient, np.float64)[:, None], np.asarray(sun, np.float64)[:, None]
-    ind = data.indirect
-    if ind is None:
-        irr = amb + E * term
-    else:
-        irr = amb * np.asarray(ind.sky, np.float64) + np.asarray(ind.bounce, np.float64) + E * (term + hidden_sun_at(ind, s, geom))
-    return np.asarray(data.albedo, np.float64)[:, None] / np.pi * irr
+    term = np.asarray(_sun_term(data.surf, s, geom), np.float64)
+    hidden = None if data.indirect is None else hidden_sun_at(data.indirect, s, geom)
+    return card_radiance(term, hidden, ambient, sun, 1.0, data, xp=np)
 
 
 def _jacobian(y, args):
@@ -246,19 +241,17 @@ def _jacobian(y, args):
     return jax.jacfwd(lambda v: _residuals(unravel(v), args))(flat)
 
 
+# ``(s, ds/dt (3, 2))`` of the chart at ``s0`` at ``t``
+_chart_jacobian = jax.jit(lambda s0, t: (_chart(s0)(t), jax.jacfwd(_chart(s0))(t)))
+
+
 def _rechart(J: np.ndarray, s0, t, index: dict) -> np.ndarray:
     """``J`` (columns ``index["t"]`` the tangent coordinates of ``_chart(s0)`` at ``t``) with those
-    columns in the chart centred on the point itself, ``s = _chart(s0)(t)`` (its basis
-    ``orthonormal_basis(s)``, at ``t = 0``): ``J_t A`` with ``A = (ds/dt_old)^+ ds/dt_new``, exact
-    to first order, which is all a Jacobian is."""
-    s0 = np.asarray(s0, np.float64)
-    E = np.stack([np.asarray(e, np.float64) for e in orthonormal_basis(jnp.asarray(s0, jnp.float32))], 1)
-    u = s0 + E @ np.asarray(t, np.float64)
-    s = u / np.linalg.norm(u)
-    dsdt_old = (np.eye(3) - np.outer(s, s)) @ E / np.linalg.norm(u)
-    s32 = np.asarray(_chart(jnp.asarray(s0, jnp.float32))(jnp.asarray(t, jnp.float32)))
-    E_new = np.stack([np.asarray(e, np.float64) for e in orthonormal_basis(jnp.asarray(s32))], 1)
-    A = np.linalg.pinv(dsdt_old) @ E_new
+    columns in the chart centred on the point itself, ``s = _chart(s0)(t)``, at ``t = 0``: ``J_t A``
+    with ``A = (ds/dt_old)^+ ds/dt_new`` (both tangent to the sphere at ``s``: the chain rule)."""
+    s, old = _chart_jacobian(jnp.asarray(s0, jnp.float32), jnp.asarray(t, jnp.float32))
+    _, new = _chart_jacobian(s, jnp.zeros(2, jnp.float32))
+    A = np.linalg.pinv(np.asarray(old, np.float64)) @ np.asarray(new, np.float64)
     out = J.copy()
     out[:, index["t"]] = J[:, index["t"]] @ A
     return out
@@ -312,8 +305,7 @@ def fit_lighting(data: CardData, geom: Geometry, init: Lighting | None = None, u
     if init is not None and init.num_suns:
         starts.append(np.asarray(init.sun_direction[0], np.float32))
     if n_starts > 0:
-        grid_dirs, _ = grid_search(data, geom, up, keep=int(n_starts))
-        starts += [d for d in grid_dirs]
+        starts += list(grid_search(data, geom, up, keep=int(n_starts)))
     if not starts:
         raise ValueError("fit_lighting needs a start: give init (e.g. the crude estimate) or n_starts >= 1")
     good = w_data > 0

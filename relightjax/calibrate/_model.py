@@ -15,7 +15,7 @@ from ..shadow import orthonormal_basis
 from ._indirect import hidden_sun
 from ._types import CardData
 
-__all__ = ["soft_occlusion", "card_model", "linear_light_fit", "linear_light_costs"]
+__all__ = ["soft_occlusion", "card_model", "card_radiance", "linear_light_fit", "linear_light_costs"]
 
 
 def _visible_through(points, d, e1, e2, v0, v1, v2, normal, plane, width, tri_ids, ignore_tri):
@@ -128,12 +128,25 @@ def card_model(s: Float[Array, "3"], ambient: Float[Array, "3"], sun: Float[Arra
     else:
         term = cos * (1.0 - soft_occlusion(data.surf.position, s, geom, width, data.surf.tri, n_blocks))
     ind = data.indirect
-    if ind is None:
-        irr = ambient[:, None] + sun[:, None] * term[None, :]
-    else:
+    h = None
+    if ind is not None:
         h = hidden_sun(ind, s, geom) if hidden_map is None else jnp.einsum("x,cxp->cp", s, hidden_map)
-        irr = ambient[:, None] * ind.sky + ind.bounce + sun[:, None] * (term[None, :] + h)
-    return gain * data.albedo[:, None] / jnp.pi * irr
+    return card_radiance(term, h, ambient, sun, gain, data)
+
+
+def card_radiance(term, hidden, ambient, sun, gain, data: CardData, xp=jnp):
+    """``gain * rho/pi * (I_a + E term)`` ``(3, M)`` from the sun term ``(M,)``; with the data's
+    :class:`Indirect` light ``gain * rho/pi * (I_a sky + bounce + E (term + hidden))`` (``hidden``
+    the hidden points' sun term ``(3, M)``). ``xp=np`` evaluates it in NumPy float64 on the host
+    (the light fit's ranking of its starts), else in JAX (:func:`card_model`)."""
+    a = (lambda v: np.asarray(v, np.float64)) if xp is np else jnp.asarray  # noqa: E731
+    ind = data.indirect
+    amb, E = a(ambient)[:, None], a(sun)[:, None]
+    if ind is None:
+        irr = amb + E * term[None, :]
+    else:
+        irr = amb * a(ind.sky) + a(ind.bounce) + E * (term[None, :] + hidden)
+    return gain * a(data.albedo)[:, None] / xp.pi * irr
 
 
 def linear_light_fit(term, data: CardData):

@@ -49,7 +49,6 @@ TILE = 16
 H_DEG = 2.0  # the sun step of edge_resolution: edges move a few pixels (sub-pixel steps flip too few to count)
 
 
-
 def tiles_of(pix: np.ndarray, tile: int = TILE) -> np.ndarray:
     """Tile index of each ``(row, col)`` pixel (``(M, 2)`` int)."""
     r, c = pix[:, 0] // tile, pix[:, 1] // tile
