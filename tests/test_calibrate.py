@@ -2,19 +2,29 @@
 
 import dataclasses
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from relightjax.bake import BakeOptions, bake
-from relightjax.calibrate import (NotIdentifiable, card_model, card_pixels, crude_estimate, fit_lighting,
-                                  soft_occlusion)
+from relightjax.calibrate import NotIdentifiable, card_pixels, crude_estimate, fit_lighting
+from relightjax.calibrate import card_model as _card_model
+from relightjax.calibrate import hidden_sun as _hidden_sun
+from relightjax.calibrate import soft_occlusion as _soft_occlusion
 from relightjax.geometry import prepare_geometry
 from relightjax.lights import Lighting
 from relightjax.raster import rasterize
 from relightjax.reference import shapes
 from scenes import concat, look_at_camera, quad
+
+# The model's pieces through one compiled program each (per shape): called eagerly, they and
+# the jacfwd / grad over them ran op by op, about 1,700 small programs compiled in this file.
+# jacfwd and grad of these trace the same functions, so what is checked is unchanged.
+card_model = eqx.filter_jit(_card_model)
+hidden_sun = eqx.filter_jit(_hidden_sun)
+soft_occlusion = eqx.filter_jit(_soft_occlusion)
 
 SUN = np.array([-0.55, -0.35, 0.76]) / np.linalg.norm([-0.55, -0.35, 0.76])
 TRUE = Lighting.create(ambient=[0.6, 0.7, 0.9], suns=[(SUN, [3.0, 2.9, 2.7])])
@@ -145,7 +155,6 @@ def bounce_scene():
     the error shrinks ~3x per gather, so seven gathers, the last two of ~360 rays per pixel, other
     seeds than the fit's): the photo a camera would take of this Lambertian scene, up to the
     hidden-point approximations (one order of bounce for points the camera cannot see)."""
-    from relightjax.calibrate import hidden_sun
 
     geom = card_scene()
     gb_hi = rasterize(geom, camera(SS))
@@ -212,8 +221,6 @@ def test_indirect_light_view_factors_on_a_uniform_ground():
 
 
 def test_indirect_term_gradients_match_finite_differences(bounce):
-    from relightjax.calibrate import hidden_sun
-
     geom, _, _, data = bounce
     ind = data.indirect
     assert ind is not None and ind.mode == "scene" and ind.num_hidden > 100  # the fin's back, the base behind it
@@ -331,32 +338,22 @@ def test_blocked_soft_occlusion_is_the_product_over_the_kept_blocks(split):
 def test_the_solver_compiles_once_for_occluder_sets_of_different_sizes(split):
     """Two occluder sets of one card, one block and all five: one traced solver program (the
     sets used to be padded to 8, 16 or 32 triangles, one compile each)."""
-    from jax import monitoring
-
     from relightjax.calibrate import _fit
+    from traced import traced
 
     geom, data = split
-    traces = []
-
-    def listen(e, d, fun_name=None, **k):
-        if e.endswith("jaxpr_trace_duration"):
-            traces.append(fun_name)
-
     s0 = jnp.asarray(SUN, jnp.float32)
     y0 = {"t": jnp.zeros(2, jnp.float32), "la": jnp.log(jnp.asarray(TRUE.ambient)),
           "ls": jnp.log(jnp.asarray(TRUE.sun_irradiance[0]))}
     w = jnp.asarray(data.weight)
     sizes = []
-    monitoring.register_event_duration_secs_listener(listen)
-    try:
+    with traced() as traces:
         for idx in (np.arange(_fit.OCCLUDER_BLOCK), np.arange(geom.num_triangles)):
             d_sub, g_sub, nb = _fit._subset(data, geom, idx)
             sizes.append(int(nb))
             out = _fit._solve(y0, s0, jnp.float32(3 * data.footprint), w, d_sub, g_sub, nb, jnp.float32(0.1), None,
                               1e-6, 50)
             assert np.all(np.isfinite(np.asarray(out[3])))
-    finally:
-        monitoring.unregister_event_duration_listener(listen)
     assert sizes == [1, 5]
     assert traces.count("_solve") == 1, traces
 
@@ -364,7 +361,7 @@ def test_the_solver_compiles_once_for_occluder_sets_of_different_sizes(split):
 def test_hidden_sun_at_is_the_exact_hidden_term(bounce):
     """``hidden_sun_at(s)`` goes through the map linearised at ``s`` itself: there the frozen
     visibility and cosine clamp are s's own, so it is the exact hidden-point sun term."""
-    from relightjax.calibrate import hidden_sun, hidden_sun_at
+    from relightjax.calibrate import hidden_sun_at
 
     geom, _, _, data = bounce
     ind = data.indirect

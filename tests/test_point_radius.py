@@ -10,15 +10,23 @@ import pytest
 
 from relightjax.bake import BakeOptions, bake, point_light_internal, surface_from_gbuffer
 from relightjax.errors import SceneError
-from relightjax.footprint import FrameFootprint, PixelRays, point_term_footprint
+from relightjax.footprint import FrameFootprint, PixelRays
+from relightjax.footprint import point_term_footprint as _point_term_footprint
 from relightjax.geometry import prepare_geometry
 from relightjax.irradiance import point_term
-from relightjax.lamp import lamp_samples, lamp_term
+from relightjax.lamp import lamp_samples
+from relightjax.lamp import lamp_term as _lamp_term
 from relightjax.lights import Lighting
 from relightjax.raster import rasterize
 from relightjax.relight import Relighter
 from relightjax.scene import load_lighting, parse_lighting, save_lighting
 from scenes import concat, look_at_camera, quad
+
+# jitted as the bake and the Relighter run them (called eagerly, their scans and conds compiled
+# as separate programs and the rest ran op by op: ~700 small programs in this file); geometry
+# and rays as arguments (a closure's constants took XLA 5.0 s to compile, these 2.2 s)
+point_term_footprint = jax.jit(_point_term_footprint, static_argnums=(3, 5))
+lamp_term = jax.jit(_lamp_term)
 
 LAMP = np.array([-3.0, 0.0, 3.0])
 RADIUS = 0.3
@@ -170,8 +178,7 @@ def test_frame_penumbra_follows_the_box_filtered_lit_fraction(scene):
     rays = PixelRays.of_camera(cam, geom)
     fp = FrameFootprint(samples=64, budget=1, penumbra_px=8)
     pos = point_light_internal(geom, lamp_lighting(), 0)
-    # geometry and rays as arguments (a closure's constants took XLA 5.0 s to compile, these 2.2 s)
-    f = jax.jit(point_term_footprint, static_argnums=(3, 5))
+    f = point_term_footprint
     term, refined, overflow = f(surf, pos, geom, gb.shape, rays, fp, jnp.float32(RADIUS / geom.scale))
     hard = np.asarray(point_term(surf, pos, geom, shadows=False)).reshape(gb.shape)
     got = np.asarray(term).reshape(gb.shape) / hard
