@@ -182,13 +182,7 @@ class Relighter(eqx.Module):
 
         A non-finite light parameter raises :class:`~relightjax.errors.NumericalError` (inside a
         caller's own jit/vmap/grad, JAX's runtime error carries the same sentence)."""
-        try:
-            return _relight(self, lighting, return_aux)
-        except (RuntimeError, ValueError) as e:
-            # plain jax.jit reports the eqx.error_if of check_finite as an INTERNAL callback error
-            if NON_FINITE_LIGHT in str(e):
-                raise NumericalError(NON_FINITE_LIGHT) from None
-            raise
+        return _checked(_relight, self, lighting, return_aux)
 
     def irradiance(self, lighting: Lighting) -> Float[Array, "3 N"]:
         """``I_r`` at every pixel, ``(3, N)``, reusing the cached terms of unchanged lights.
@@ -199,14 +193,20 @@ class Relighter(eqx.Module):
         """:meth:`irradiance` over the ``Np`` stored (padded) samples.
 
         A non-finite light parameter (NaN or Inf in any field of ``lighting``) is an error
-        (``eqx.error_if``: an ``EquinoxRuntimeError`` when the frame runs), whatever the original
-        lighting: it neither reaches the image as NaN nor silently contributes nothing."""
+        (:class:`~relightjax.errors.NumericalError`; inside a caller's own jit, JAX's runtime error
+        with the same sentence), whatever the original lighting: it neither reaches the image as
+        NaN nor silently contributes nothing."""
         return self.irradiance_stats(lighting)[0]
 
     def irradiance_stats(self, lighting: Lighting):
         """``(I_r (3, Np), stats)``: :meth:`irradiance_padded` and the footprint mode's counts,
         ``footprint_pixels`` (pixel x light refinements) and ``footprint_overflow`` (edge pixels
-        left at their centre sample, beyond the static budget); both 0 with the mode off."""
+        left at their centre sample, beyond the static budget); both 0 with the mode off.
+        Compiled once per Relighter layout and lighting structure, as the frame is (called op by
+        op, the lights' ``lax.cond`` each compiled as a program of its own)."""
+        return _checked(_irradiance_stats, self, lighting)
+
+    def _irradiance_stats(self, lighting: Lighting):
         lighting = check_finite(lighting)
         s = self.samples
 
@@ -270,7 +270,11 @@ class Relighter(eqx.Module):
     def indirect_irradiance(self, lighting: Lighting) -> Float[Array, "3 N"]:
         """The indirect part of :meth:`irradiance`, ``(3, N)``: the transport's multi-bounce
         irradiance at the pixels under ``lighting`` (zeros without a transport, the paper's
-        direct model). ``irradiance(l) - indirect_irradiance(l)`` is the direct part."""
+        direct model). ``irradiance(l) - indirect_irradiance(l)`` is the direct part. Compiled,
+        as :meth:`irradiance_stats` is."""
+        return _checked(_indirect_irradiance, self, lighting)
+
+    def _indirect_irradiance(self, lighting: Lighting) -> Float[Array, "3 N"]:
         lighting = check_finite(lighting)
         if self.transport is None:
             return jnp.zeros((3, self.num_samples), jnp.float32)
@@ -342,7 +346,7 @@ def check_finite(lighting: Lighting) -> Lighting:
 def _relight(r: Relighter, lighting: Lighting, return_aux: bool):
     H, W = r.shape
     img = lambda x: jnp.moveaxis(x[:, :H * W].reshape(3, H, W), 0, -1)  # (3, Np) -> (H, W, 3), fused
-    Ir, stats = r.irradiance_stats(lighting)
+    Ir, stats = r._irradiance_stats(lighting)
     relit = jnp.where(r.samples.valid[None, :], r.albedo * Ir, r.photo)
     if not return_aux:
         return img(relit)
@@ -350,3 +354,18 @@ def _relight(r: Relighter, lighting: Lighting, return_aux: bool):
     ratio = jnp.where(r.samples.valid[None, :], (Ir + d) / (r.irradiance_o + d), 1.0)
     aux = {"irradiance": img(Ir), "ratio": img(ratio), "reliable": r.reliable.reshape(H, W), **stats}
     return img(relit), aux
+
+
+_irradiance_stats = jax.jit(Relighter._irradiance_stats)
+_indirect_irradiance = jax.jit(Relighter._indirect_irradiance)
+
+
+def _checked(fn, *args):
+    """``fn(*args)``, a non-finite light parameter raised as :class:`NumericalError` (plain
+    jax.jit reports the eqx.error_if of check_finite as an INTERNAL callback error)."""
+    try:
+        return fn(*args)
+    except (RuntimeError, ValueError) as e:
+        if NON_FINITE_LIGHT in str(e):
+            raise NumericalError(NON_FINITE_LIGHT) from None
+        raise
