@@ -137,18 +137,33 @@ def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_
     return c0, r0, nc, count
 
 
+def pair_bucket(n: int) -> int:
+    """The static length the (triangle, tile) pair list is compiled for: ``n`` rounded up to
+    one of 1, 1.25, 1.5 or 1.75 times a power of two (at least 64), so cameras of one scene and
+    image size share the binning and tile programs (the exact count made a program per pose;
+    at most 25% of the list is padding, which sorts last and is never read)."""
+    if n <= 64:
+        return 64
+    q = 1 << (n.bit_length() - 3)  # a quarter of the power of two at or below n
+    return -(-n // q) * q
+
+
 @functools.partial(jax.jit, static_argnames=("total", "ntiles", "ntx"))
 def _bin_pairs(c0, r0, nc, count, total, ntiles, ntx):
+    """The pairs sorted by tile: ``(tri_sorted (total,), tile_start, tile_count (ntiles,))``.
+    ``total`` may exceed the real pair count: the extra entries take the tile id ``ntiles``,
+    sort after every real pair and count in no tile."""
     ends = jnp.cumsum(count)
     starts = ends - count
     p = jnp.arange(total, dtype=jnp.int32)
-    tri = jnp.searchsorted(ends, p, side="right").astype(jnp.int32)
+    real = p < ends[-1]
+    tri = jnp.minimum(jnp.searchsorted(ends, p, side="right"), count.shape[0] - 1).astype(jnp.int32)
     local = p - starts[tri]
     ncols = jnp.maximum(nc[tri], 1)
-    tile = (r0[tri] + local // ncols) * ntx + (c0[tri] + local % ncols)
+    tile = jnp.where(real, (r0[tri] + local // ncols) * ntx + (c0[tri] + local % ncols), ntiles)
     order = jnp.argsort(tile, stable=True)
     tri_sorted = tri[order]
-    tile_count = jnp.zeros((ntiles,), jnp.int32).at[tile].add(1)
+    tile_count = jnp.zeros((ntiles + 1,), jnp.int32).at[tile].add(1)[:ntiles]
     tile_start = jnp.cumsum(tile_count) - tile_count
     return tri_sorted, tile_start, tile_count
 
@@ -235,10 +250,8 @@ def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
     f = lambda a: jnp.asarray(np.asarray(a, np.float32))
     total = int(jnp.sum(count))
     ntiles = ntx * nty
-    tri_sorted, tile_start, tile_count = _bin_pairs(c0, r0, nc, count, total=max(total, 1),
+    tri_sorted, tile_start, tile_count = _bin_pairs(c0, r0, nc, count, total=pair_bucket(total),
                                                     ntiles=ntiles, ntx=ntx)
-    if total == 0:
-        tile_count = jnp.zeros_like(tile_count)
     dirs_tiles = d.reshape(nty, TILE, ntx, TILE, 3).transpose(0, 2, 1, 3, 4).reshape(ntiles, TILE * TILE, 3)
     coeffs = _camera_coeffs(geom, f(cam_c))
     t, tri = _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, f(dirs_tiles))

@@ -127,3 +127,40 @@ def test_camera_inside_a_room_matches_embree_and_bins_nothing_behind_it():
     crossing = floor & ~behind & np.any(z <= 0, 1)
     assert crossing.sum() > 0 and np.all(count[crossing] < ntiles)
     assert count.sum() < 0.2 * len(F) * ntiles
+
+
+def test_pair_list_padded_to_its_bucket_bins_the_same_and_shares_one_program():
+    """The (triangle, tile) pair list is compiled for ``pair_bucket(total)`` entries: the padding
+    sorts after every real pair and counts in no tile, so the binning equals the exact-length one
+    entry for entry, and poses of one scene at one size whose totals share a bucket share the
+    binning and tile programs."""
+    import jax
+
+    from relightjax import raster
+    from traced import traced
+
+    V, F, P = box_on_plane()
+    geom = prepare_geometry(V, F, P)
+    totals, programs = [], []
+    poses = ([4.0, -5.0, 3.0], [4.5, -5.5, 3.2], [2.0, -3.0, 1.5])  # 127, 120 and 192 pairs
+    for eye in poses:
+        cam = look_at_camera(eye, [0.0, 0.0, 0.3], 160, 120, 140.0)
+        _, _, (c0, r0, nc, count), ntx, nty = raster._setup(geom, cam)
+        total = int(np.sum(np.asarray(count)))
+        bucket = raster.pair_bucket(total)
+        assert total <= bucket <= max(64, 1.25 * total)
+        exact = raster._bin_pairs(c0, r0, nc, count, total=total, ntiles=ntx * nty, ntx=ntx)
+        padded = raster._bin_pairs(c0, r0, nc, count, total=bucket, ntiles=ntx * nty, ntx=ntx)
+        np.testing.assert_array_equal(np.asarray(padded[0])[:total], np.asarray(exact[0]))
+        np.testing.assert_array_equal(np.asarray(padded[1]), np.asarray(exact[1]))
+        np.testing.assert_array_equal(np.asarray(padded[2]), np.asarray(exact[2]))
+        assert int(np.sum(np.asarray(padded[2]))) == total
+        totals.append(total)
+        programs.append(bucket)
+    # the first two poses differ in their pair counts but not in their bucket: one program
+    assert totals[0] != totals[1] and programs[0] == programs[1]
+    jax.clear_caches()
+    with traced() as names:
+        for eye in poses[:2]:
+            rasterize(geom, look_at_camera(eye, [0.0, 0.0, 0.3], 160, 120, 140.0))
+    assert names.count("_raster_tiles") == 1, names
