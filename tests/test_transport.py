@@ -493,6 +493,7 @@ def test_demo_old_shadow_ghost_shrinks():
         assert ghost.sum() > 1000
         out = np.asarray(p.relighter(lt))
         res[mode] = (psnr_srgb(out, gt, ghost), psnr_srgb(out, gt, valid & ~ghost), p.interreflection["on"])
+        del p, out  # not held while the next mode's prepare runs
     assert res["auto"][2] and not res["off"][2]
     assert res["auto"][0] >= res["off"][0] + 6.0
     assert res["auto"][1] - res["auto"][0] <= 10.5
