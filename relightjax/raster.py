@@ -19,7 +19,9 @@ GPU rasterisers, without their sample-grid approximations):
    centre), keeping the nearest hit (ties go to the lower triangle id).
 
 Work is O(pixels x candidates per tile) instead of O(pixels x triangles), and memory is
-bounded by the tile batch, not by the triangle count.
+bounded by the tile batch, not by the triangle count. The triangle list and the pair list are
+compiled for bucketed lengths (:func:`size_bucket`: zero-area padding triangles, pairs sorted
+past the last tile), so scenes and camera poses of like sizes share the compiled programs.
 """
 
 from __future__ import annotations
@@ -85,8 +87,8 @@ def _tile_boxes(xy: np.ndarray, tile: int):
     return col_lo, col_hi, row_lo, row_hi
 
 
-@functools.partial(jax.jit, static_argnames=("ntx", "nty"))
-def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_hi, ntx, nty):
+@jax.jit
+def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_hi):
     V = jnp.stack([geom.v0, geom.v1, geom.v2], 1) - cam_c  # (T, 3, 3)
     P = V @ R.T
     # clip each triangle to the half-space in front of the near plane z = NEAR_Z: its visible
@@ -137,15 +139,32 @@ def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_
     return c0, r0, nc, count
 
 
-def pair_bucket(n: int) -> int:
-    """The static length the (triangle, tile) pair list is compiled for: ``n`` rounded up to
-    one of 1, 1.25, 1.5 or 1.75 times a power of two (at least 64), so cameras of one scene and
-    image size share the binning and tile programs (the exact count made a program per pose;
-    at most 25% of the list is padding, which sorts last and is never read)."""
+def size_bucket(n: int) -> int:
+    """The static length a list of ``n`` entries is compiled for: ``n`` rounded up to one of
+    1, 1.25, 1.5 or 1.75 times a power of two (at least 64), at most 25% padding. Used for the
+    (triangle, tile) pair list (the exact count made a program per camera pose) and for the
+    triangle list (a program per scene): cameras and scenes of like sizes share the programs."""
     if n <= 64:
         return 64
     q = 1 << (n.bit_length() - 3)  # a quarter of the power of two at or below n
     return -(-n // q) * q
+
+
+def _padded_triangles(geom: Geometry) -> Geometry:
+    """The rasteriser's view of ``geom``: its corners, normals and plane offsets padded to
+    ``size_bucket(T)`` triangles, and none of the scene's static fields (its frame), so scenes of
+    like triangle counts share the per-triangle, binning and tile programs.
+
+    A padding triangle has all three corners at the origin: zero area, so it is binned to no
+    tile (``count`` 0) and never enters a tile's candidate list; its cone coefficients are zero
+    (``ok`` False, plane distance 0), so it could not be hit either. Every program before the
+    final assembly is per triangle or reads triangles by the ids the binning lists, so the real
+    triangles' results are those of the unpadded list."""
+    T = geom.num_triangles
+    pad = size_bucket(T) - T
+    z = lambda a: a if pad == 0 else jax.device_put(np.pad(np.asarray(a), ((0, pad),) + ((0, 0),) * (np.ndim(a) - 1)))
+    return Geometry(v0=z(geom.v0), v1=z(geom.v1), v2=z(geom.v2), normal=z(geom.normal), plane=z(geom.plane),
+                    part=z(geom.part), orient=z(geom.orient), centre=(0.0, 0.0, 0.0), scale=1.0, short_loop=0)
 
 
 @functools.partial(jax.jit, static_argnames=("total", "ntiles", "ntx"))
@@ -212,9 +231,11 @@ def _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, dirs_tiles):
     return jax.lax.map(one_tile, (tile_start, tile_count, dirs_tiles), batch_size=TILE_BATCH)
 
 
-def _setup(geom: Geometry, camera: Camera):
+def _setup(geom: Geometry, camera: Camera, tris: Geometry | None = None):
     """Pixel rays and the per-triangle tile ranges: ``(d (Hp, Wp, 3) unit world directions,
-    cam_c, (c0, r0, nc, count) per triangle, ntx, nty)``."""
+    cam_c, (c0, r0, nc, count) per triangle of ``tris`` (default :func:`_padded_triangles`:
+    the padding's count is 0), ntx, nty)``."""
+    tris = _padded_triangles(geom) if tris is None else tris
     H, W = camera.height, camera.width
     Hp, Wp = -(-H // TILE) * TILE, -(-W // TILE) * TILE
     nty, ntx = Hp // TILE, Wp // TILE
@@ -227,14 +248,13 @@ def _setup(geom: Geometry, camera: Camera):
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     cam_c = geom.to_internal(camera.center)
     f = lambda a: jnp.asarray(np.asarray(a, np.float32))
-    ranges = _triangle_tile_ranges(geom, f(cam_c), f(R), f(col_lo), f(col_hi), f(row_lo), f(row_hi),
-                                   ntx=ntx, nty=nty)
+    ranges = _triangle_tile_ranges(tris, f(cam_c), f(R), f(col_lo), f(col_hi), f(row_lo), f(row_hi))
     return d, cam_c, ranges, ntx, nty
 
 
 def tile_pair_count(geom: Geometry, camera: Camera) -> Int[Array, " T"]:
     """How many screen tiles each triangle is binned to ``(T,)`` (the rasteriser's work is the sum)."""
-    return _setup(geom, camera)[2][3]
+    return _setup(geom, camera)[2][3][:geom.num_triangles]
 
 
 def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
@@ -244,23 +264,27 @@ def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
     iterative ``cv2.undistortPoints`` of the pixel grid), binned into 16x16 tiles.
     """
     H, W = camera.height, camera.width
-    d, cam_c, (c0, r0, nc, count), ntx, nty = _setup(geom, camera)
+    tris = _padded_triangles(geom)
+    d, cam_c, (c0, r0, nc, count), ntx, nty = _setup(geom, camera, tris)
     Hp, Wp = nty * TILE, ntx * TILE
     R = camera.R
     f = lambda a: jnp.asarray(np.asarray(a, np.float32))
     total = int(jnp.sum(count))
     ntiles = ntx * nty
-    tri_sorted, tile_start, tile_count = _bin_pairs(c0, r0, nc, count, total=pair_bucket(total),
+    tri_sorted, tile_start, tile_count = _bin_pairs(c0, r0, nc, count, total=size_bucket(total),
                                                     ntiles=ntiles, ntx=ntx)
     dirs_tiles = d.reshape(nty, TILE, ntx, TILE, 3).transpose(0, 2, 1, 3, 4).reshape(ntiles, TILE * TILE, 3)
-    coeffs = _camera_coeffs(geom, f(cam_c))
+    coeffs = _camera_coeffs(tris, f(cam_c))
     t, tri = _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, f(dirs_tiles))
     untile = lambda a: a.reshape(nty, ntx, TILE, TILE, *a.shape[2:]).swapaxes(1, 2).reshape(Hp, Wp, *a.shape[2:])[:H, :W]
-    return _assemble(geom, f(cam_c), f(R), f(d[:H, :W]), untile(t), untile(tri))
+    # the frame as arguments, not constants: one assembly program per triangle bucket and size
+    frame = (jax.device_put(np.float32(geom.scale)), jax.device_put(np.asarray(geom.centre, np.float32)))
+    return _assemble(tris, frame, f(cam_c), f(R), f(d[:H, :W]), untile(t), untile(tri))
 
 
 @jax.jit
-def _assemble(geom: Geometry, cam_c, R, D, t, tri):
+def _assemble(geom: Geometry, frame, cam_c, R, D, t, tri):
+    scale, centre = frame
     valid = tri >= 0
     ti = jnp.where(valid, tri, 0)
     pos_i = cam_c + jnp.where(valid, t, 0.0)[..., None] * D
@@ -278,9 +302,8 @@ def _assemble(geom: Geometry, cam_c, R, D, t, tri):
     n = geom.normal[ti]
     n = jnp.where(jnp.sum(n * D, -1, keepdims=True) > 0, -n, n)
     n = jnp.where(valid[..., None], n, 0.0)
-    scale = jnp.float32(geom.scale)
     depth = jnp.where(valid, t * jnp.sum(D * R[2], -1) * scale, jnp.inf)
-    pos_w = jnp.where(valid[..., None], pos_i * scale + jnp.asarray(geom.centre, jnp.float32), 0.0)
+    pos_w = jnp.where(valid[..., None], pos_i * scale + centre, 0.0)
     part = jnp.where(valid, geom.part[ti], -1)
     return GBuffer(tri_id=tri.astype(jnp.int32), bary=bary, depth=depth, position=pos_w,
                    position_internal=jnp.where(valid[..., None], pos_i, 0.0), normal=n, part=part)

@@ -130,7 +130,7 @@ def test_camera_inside_a_room_matches_embree_and_bins_nothing_behind_it():
 
 
 def test_pair_list_padded_to_its_bucket_bins_the_same_and_shares_one_program():
-    """The (triangle, tile) pair list is compiled for ``pair_bucket(total)`` entries: the padding
+    """The (triangle, tile) pair list is compiled for ``size_bucket(total)`` entries: the padding
     sorts after every real pair and counts in no tile, so the binning equals the exact-length one
     entry for entry, and poses of one scene at one size whose totals share a bucket share the
     binning and tile programs."""
@@ -147,7 +147,7 @@ def test_pair_list_padded_to_its_bucket_bins_the_same_and_shares_one_program():
         cam = look_at_camera(eye, [0.0, 0.0, 0.3], 160, 120, 140.0)
         _, _, (c0, r0, nc, count), ntx, nty = raster._setup(geom, cam)
         total = int(np.sum(np.asarray(count)))
-        bucket = raster.pair_bucket(total)
+        bucket = raster.size_bucket(total)
         assert total <= bucket <= max(64, 1.25 * total)
         exact = raster._bin_pairs(c0, r0, nc, count, total=total, ntiles=ntx * nty, ntx=ntx)
         padded = raster._bin_pairs(c0, r0, nc, count, total=bucket, ntiles=ntx * nty, ntx=ntx)
@@ -164,3 +164,35 @@ def test_pair_list_padded_to_its_bucket_bins_the_same_and_shares_one_program():
         for eye in poses[:2]:
             rasterize(geom, look_at_camera(eye, [0.0, 0.0, 0.3], 160, 120, 140.0))
     assert names.count("_raster_tiles") == 1, names
+
+
+def test_triangle_list_padded_to_its_bucket_rasterises_the_same_and_scenes_share_programs(monkeypatch):
+    """The rasteriser's triangle list is padded to ``size_bucket(T)`` zero-area triangles (binned
+    to no tile): the G-buffer equals the unpadded list's in every field, bit for bit, and two
+    scenes of different triangle counts and frames in one bucket trace the per-triangle,
+    coefficient and assembly programs once."""
+    import jax
+
+    from relightjax import raster
+    from traced import traced
+
+    (V0, F0, P0), (V1, F1, P1) = clutter_scene(40), clutter_scene(41)
+    geoms = [prepare_geometry(V0, F0, P0), prepare_geometry(2.0 * V1 + [1.0, -0.5, 0.0], F1, P1)]
+    T = [g.num_triangles for g in geoms]
+    assert T[0] != T[1] and raster.size_bucket(T[0]) == raster.size_bucket(T[1]) > T[1]
+    assert geoms[0].scale != geoms[1].scale and geoms[0].centre != geoms[1].centre
+    cam = look_at_camera([9, -7, 6], [0, 0, 0.5], 160, 120, 140.0)
+    padded = rasterize(geoms[0], cam)
+    assert np.asarray(padded.valid).mean() > 0.5
+    with monkeypatch.context() as m:
+        m.setattr(raster, "_padded_triangles", lambda g: g)
+        exact = rasterize(geoms[0], cam)
+    for name in ("tri_id", "bary", "depth", "position", "position_internal", "normal", "part"):
+        np.testing.assert_array_equal(np.asarray(getattr(padded, name)), np.asarray(getattr(exact, name)), err_msg=name)
+    np.testing.assert_array_equal(np.asarray(raster.tile_pair_count(geoms[0], cam)).shape, (T[0],))
+    jax.clear_caches()
+    with traced() as names:
+        for g in geoms:
+            rasterize(g, cam)
+    for program in ("_triangle_tile_ranges", "_camera_coeffs", "_assemble"):
+        assert names.count(program) == 1, (program, names)
