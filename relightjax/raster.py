@@ -167,11 +167,13 @@ def _padded_triangles(geom: Geometry) -> Geometry:
                     part=z(geom.part), orient=z(geom.orient), centre=(0.0, 0.0, 0.0), scale=1.0, short_loop=0)
 
 
-@functools.partial(jax.jit, static_argnames=("total", "ntiles", "ntx"))
-def _bin_pairs(c0, r0, nc, count, total, ntiles, ntx):
-    """The pairs sorted by tile: ``(tri_sorted (total,), tile_start, tile_count (ntiles,))``.
+@functools.partial(jax.jit, static_argnames=("total", "ntiles"))
+def _bin_pairs(c0, r0, nc, count, ntx, total, ntiles):
+    """The pairs sorted by tile: ``(tri_sorted (total,), tile_start, tile_count (ntiles,))``,
+    tiles numbered ``row * ntx + column`` (``ntx`` traced: one program for every image width).
     ``total`` may exceed the real pair count: the extra entries take the tile id ``ntiles``,
-    sort after every real pair and count in no tile."""
+    sort after every real pair and count in no tile. ``ntiles`` may exceed the image's tile
+    count: the extra tiles count no pair."""
     ends = jnp.cumsum(count)
     starts = ends - count
     p = jnp.arange(total, dtype=jnp.int32)
@@ -270,12 +272,16 @@ def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
     R = camera.R
     f = lambda a: jnp.asarray(np.asarray(a, np.float32))
     total = int(jnp.sum(count))
+    # the tile list bucketed too (image sizes share the binning and tile programs): the extra
+    # tiles count no pair, so their loop runs no block, and their outputs are cut off
     ntiles = ntx * nty
-    tri_sorted, tile_start, tile_count = _bin_pairs(c0, r0, nc, count, total=size_bucket(total),
-                                                    ntiles=ntiles, ntx=ntx)
+    ntiles_p = size_bucket(ntiles)
+    tri_sorted, tile_start, tile_count = _bin_pairs(c0, r0, nc, count, jax.device_put(np.int32(ntx)),
+                                                    total=size_bucket(total), ntiles=ntiles_p)
     dirs_tiles = d.reshape(nty, TILE, ntx, TILE, 3).transpose(0, 2, 1, 3, 4).reshape(ntiles, TILE * TILE, 3)
+    dirs_tiles = np.pad(dirs_tiles, ((0, ntiles_p - ntiles), (0, 0), (0, 0)))
     coeffs = _camera_coeffs(tris, f(cam_c))
-    t, tri = _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, f(dirs_tiles))
+    t, tri = (a[:ntiles] for a in _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, f(dirs_tiles)))
     untile = lambda a: a.reshape(nty, ntx, TILE, TILE, *a.shape[2:]).swapaxes(1, 2).reshape(Hp, Wp, *a.shape[2:])[:H, :W]
     # the frame as arguments, not constants: one assembly program per triangle bucket and size
     frame = (jax.device_put(np.float32(geom.scale)), jax.device_put(np.asarray(geom.centre, np.float32)))

@@ -149,12 +149,13 @@ def test_pair_list_padded_to_its_bucket_bins_the_same_and_shares_one_program():
         total = int(np.sum(np.asarray(count)))
         bucket = raster.size_bucket(total)
         assert total <= bucket <= max(64, 1.25 * total)
-        exact = raster._bin_pairs(c0, r0, nc, count, total=total, ntiles=ntx * nty, ntx=ntx)
-        padded = raster._bin_pairs(c0, r0, nc, count, total=bucket, ntiles=ntx * nty, ntx=ntx)
+        nt = ntx * nty
+        exact = raster._bin_pairs(c0, r0, nc, count, ntx, total=total, ntiles=nt)
+        padded = raster._bin_pairs(c0, r0, nc, count, ntx, total=bucket, ntiles=nt + 7)  # 7 extra tiles
         np.testing.assert_array_equal(np.asarray(padded[0])[:total], np.asarray(exact[0]))
-        np.testing.assert_array_equal(np.asarray(padded[1]), np.asarray(exact[1]))
-        np.testing.assert_array_equal(np.asarray(padded[2]), np.asarray(exact[2]))
-        assert int(np.sum(np.asarray(padded[2]))) == total
+        np.testing.assert_array_equal(np.asarray(padded[1])[:nt], np.asarray(exact[1]))
+        np.testing.assert_array_equal(np.asarray(padded[2])[:nt], np.asarray(exact[2]))
+        assert not np.asarray(padded[2])[nt:].any() and int(np.sum(np.asarray(padded[2]))) == total
         totals.append(total)
         programs.append(bucket)
     # the first two poses differ in their pair counts but not in their bucket: one program
@@ -166,11 +167,14 @@ def test_pair_list_padded_to_its_bucket_bins_the_same_and_shares_one_program():
     assert names.count("_raster_tiles") == 1, names
 
 
-def test_triangle_list_padded_to_its_bucket_rasterises_the_same_and_scenes_share_programs(monkeypatch):
-    """The rasteriser's triangle list is padded to ``size_bucket(T)`` zero-area triangles (binned
-    to no tile): the G-buffer equals the unpadded list's in every field, bit for bit, and two
-    scenes of different triangle counts and frames in one bucket trace the per-triangle,
-    coefficient and assembly programs once."""
+def test_lists_padded_to_their_buckets_rasterise_the_same_and_share_programs(monkeypatch):
+    """The rasteriser compiles its triangle list for ``size_bucket(T)`` entries (zero-area
+    triangles, binned to no tile), its pair list for ``size_bucket(pairs)`` and its tile list for
+    ``size_bucket(tiles)`` (extra tiles that count no pair): the G-buffer equals the one from
+    exact-length lists in every field, bit for bit; two scenes of different triangle counts and
+    frames in one bucket trace the per-triangle, coefficient and assembly programs once, and two
+    image widths whose tile and pair counts share buckets trace the binning and tile programs
+    once."""
     import jax
 
     from relightjax import raster
@@ -181,18 +185,25 @@ def test_triangle_list_padded_to_its_bucket_rasterises_the_same_and_scenes_share
     T = [g.num_triangles for g in geoms]
     assert T[0] != T[1] and raster.size_bucket(T[0]) == raster.size_bucket(T[1]) > T[1]
     assert geoms[0].scale != geoms[1].scale and geoms[0].centre != geoms[1].centre
-    cam = look_at_camera([9, -7, 6], [0, 0, 0.5], 160, 120, 140.0)
+    cam = look_at_camera([9, -7, 6], [0, 0, 0.5], 176, 120, 140.0)  # 88 tiles in a list of 96
+    assert raster.size_bucket(11 * 8) == 96
     padded = rasterize(geoms[0], cam)
-    assert np.asarray(padded.valid).mean() > 0.5
-    with monkeypatch.context() as m:
-        m.setattr(raster, "_padded_triangles", lambda g: g)
+    assert np.asarray(padded.valid).mean() > 0.4  # 49% of the pixels see geometry
+    with monkeypatch.context() as m:  # every list at its exact length (as before the buckets)
+        m.setattr(raster, "size_bucket", lambda n: max(n, 1))
         exact = rasterize(geoms[0], cam)
     for name in ("tri_id", "bary", "depth", "position", "position_internal", "normal", "part"):
         np.testing.assert_array_equal(np.asarray(getattr(padded, name)), np.asarray(getattr(exact, name)), err_msg=name)
-    np.testing.assert_array_equal(np.asarray(raster.tile_pair_count(geoms[0], cam)).shape, (T[0],))
+    assert np.asarray(raster.tile_pair_count(geoms[0], cam)).shape == (T[0],)
     jax.clear_caches()
     with traced() as names:
         for g in geoms:
             rasterize(g, cam)
     for program in ("_triangle_tile_ranges", "_camera_coeffs", "_assemble"):
+        assert names.count(program) == 1, (program, names)
+    jax.clear_caches()
+    with traced() as names:
+        for width in (176, 192):  # 88 and 96 tiles, 5,962 and 6,059 pairs: buckets 96 and 6,144
+            rasterize(geoms[0], look_at_camera([9, -7, 6], [0, 0, 0.5], width, 120, 140.0))
+    for program in ("_bin_pairs", "_raster_tiles"):
         assert names.count(program) == 1, (program, names)
