@@ -19,9 +19,10 @@ GPU rasterisers, without their sample-grid approximations):
    centre), keeping the nearest hit (ties go to the lower triangle id).
 
 Work is O(pixels x candidates per tile) instead of O(pixels x triangles), and memory is
-bounded by the tile batch, not by the triangle count. The triangle list and the pair list are
+bounded by the tile batch, not by the triangle count. The triangle, pair and tile lists are
 compiled for bucketed lengths (:func:`size_bucket`: zero-area padding triangles, pairs sorted
-past the last tile), so scenes and camera poses of like sizes share the compiled programs.
+past the last tile, tiles that count no pair), so scenes, camera poses and image sizes of like
+sizes share the compiled programs.
 """
 
 from __future__ import annotations
@@ -142,8 +143,8 @@ def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_
 def size_bucket(n: int) -> int:
     """The static length a list of ``n`` entries is compiled for: ``n`` rounded up to one of
     1, 1.25, 1.5 or 1.75 times a power of two (at least 64), at most 25% padding. Used for the
-    (triangle, tile) pair list (the exact count made a program per camera pose) and for the
-    triangle list (a program per scene): cameras and scenes of like sizes share the programs."""
+    (triangle, tile) pair list (the exact count made a program per camera pose), the triangle
+    list (a program per scene) and the tile list (a program per image size)."""
     if n <= 64:
         return 64
     q = 1 << (n.bit_length() - 3)  # a quarter of the power of two at or below n
@@ -151,15 +152,15 @@ def size_bucket(n: int) -> int:
 
 
 def _padded_triangles(geom: Geometry) -> Geometry:
-    """The rasteriser's view of ``geom``: its corners, normals and plane offsets padded to
-    ``size_bucket(T)`` triangles, and none of the scene's static fields (its frame), so scenes of
-    like triangle counts share the per-triangle, binning and tile programs.
+    """The rasteriser's view of ``geom``: its per-triangle arrays padded to ``size_bucket(T)``
+    triangles, and none of the scene's static fields (its frame), so scenes of like triangle
+    counts share the rasteriser's programs.
 
     A padding triangle has all three corners at the origin: zero area, so it is binned to no
     tile (``count`` 0) and never enters a tile's candidate list; its cone coefficients are zero
-    (``ok`` False, plane distance 0), so it could not be hit either. Every program before the
-    final assembly is per triangle or reads triangles by the ids the binning lists, so the real
-    triangles' results are those of the unpadded list."""
+    (``ok`` False, plane distance 0), so it could not be hit either. Every program is per
+    triangle or reads triangles by the ids the binning lists, so the real triangles' results are
+    those of the unpadded list."""
     T = geom.num_triangles
     pad = size_bucket(T) - T
     z = lambda a: a if pad == 0 else jax.device_put(np.pad(np.asarray(a), ((0, pad),) + ((0, 0),) * (np.ndim(a) - 1)))
