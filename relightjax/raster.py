@@ -89,7 +89,11 @@ def _tile_boxes(xy: np.ndarray, tile: int):
 
 
 @jax.jit
-def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_hi):
+def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_hi, ntx, nty):
+    """Per triangle ``(c0, r0, nc, count)``: its first tile column and row, its number of tile
+    columns and of tiles. The tile bounds may be padded past the ``ntx`` columns and ``nty`` rows
+    (traced) with ``+inf``: the last column and row are clamped to the real ones, so padding
+    changes nothing."""
     V = jnp.stack([geom.v0, geom.v1, geom.v2], 1) - cam_c  # (T, 3, 3)
     P = V @ R.T
     # clip each triangle to the half-space in front of the near plane z = NEAR_Z: its visible
@@ -129,9 +133,9 @@ def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_
     my = 1e-5 * (1.0 + jnp.maximum(fin(y0), fin(y1)))
     x0, x1, y0, y1 = x0 - mx, x1 + mx, y0 - my, y1 + my
     c0 = jnp.searchsorted(col_hi, x0, side="left")
-    c1 = jnp.searchsorted(col_lo, x1, side="right") - 1
+    c1 = jnp.minimum(jnp.searchsorted(col_lo, x1, side="right") - 1, ntx - 1)
     r0 = jnp.searchsorted(row_hi, y0, side="left")
-    r1 = jnp.searchsorted(row_lo, y1, side="right") - 1
+    r1 = jnp.minimum(jnp.searchsorted(row_lo, y1, side="right") - 1, nty - 1)
     nc = jnp.maximum(c1 - c0 + 1, 0)
     nr = jnp.maximum(r1 - r0 + 1, 0)
     # a triangle with zero area can never be hit: do not bin it
@@ -251,7 +255,10 @@ def _setup(geom: Geometry, camera: Camera, tris: Geometry | None = None):
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     cam_c = geom.to_internal(camera.center)
     f = lambda a: jnp.asarray(np.asarray(a, np.float32))
-    ranges = _triangle_tile_ranges(tris, f(cam_c), f(R), f(col_lo), f(col_hi), f(row_lo), f(row_hi))
+    # tile bounds padded with +inf to bucketed lengths: image sizes share the program
+    b = lambda a: f(np.pad(a, (0, size_bucket(a.size) - a.size), constant_values=np.inf))
+    ranges = _triangle_tile_ranges(tris, f(cam_c), f(R), b(col_lo), b(col_hi), b(row_lo), b(row_hi),
+                                   jax.device_put(np.int32(ntx)), jax.device_put(np.int32(nty)))
     return d, cam_c, ranges, ntx, nty
 
 

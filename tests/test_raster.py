@@ -173,8 +173,8 @@ def test_lists_padded_to_their_buckets_rasterise_the_same_and_share_programs(mon
     ``size_bucket(tiles)`` (extra tiles that count no pair): the G-buffer equals the one from
     exact-length lists in every field, bit for bit; two scenes of different triangle counts and
     frames in one bucket trace the per-triangle, coefficient and assembly programs once, and two
-    image widths whose tile and pair counts share buckets trace the binning and tile programs
-    once."""
+    image widths whose tile and pair counts share buckets trace the per-triangle, binning and
+    tile programs once."""
     import jax
 
     from relightjax import raster
@@ -205,5 +205,5 @@ def test_lists_padded_to_their_buckets_rasterise_the_same_and_share_programs(mon
     with traced() as names:
         for width in (176, 192):  # 88 and 96 tiles, 5,962 and 6,059 pairs: buckets 96 and 6,144
             rasterize(geoms[0], look_at_camera([9, -7, 6], [0, 0, 0.5], width, 120, 140.0))
-    for program in ("_bin_pairs", "_raster_tiles"):
+    for program in ("_triangle_tile_ranges", "_bin_pairs", "_raster_tiles"):
         assert names.count(program) == 1, (program, names)
