@@ -238,11 +238,11 @@ def _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, dirs_tiles):
     return jax.lax.map(one_tile, (tile_start, tile_count, dirs_tiles), batch_size=TILE_BATCH)
 
 
-def _setup(geom: Geometry, camera: Camera, tris: Geometry | None = None):
+def _setup(geom: Geometry, camera: Camera):
     """Pixel rays and the per-triangle tile ranges: ``(d (Hp, Wp, 3) unit world directions,
-    cam_c, (c0, r0, nc, count) per triangle of ``tris`` (default :func:`_padded_triangles`:
-    the padding's count is 0), ntx, nty)``."""
-    tris = _padded_triangles(geom) if tris is None else tris
+    cam_c, tris, (c0, r0, nc, count) per triangle of ``tris`` (:func:`_padded_triangles`: the
+    padding's count is 0), ntx, nty)``."""
+    tris = _padded_triangles(geom)
     H, W = camera.height, camera.width
     Hp, Wp = -(-H // TILE) * TILE, -(-W // TILE) * TILE
     nty, ntx = Hp // TILE, Wp // TILE
@@ -259,12 +259,12 @@ def _setup(geom: Geometry, camera: Camera, tris: Geometry | None = None):
     b = lambda a: f(np.pad(a, (0, size_bucket(a.size) - a.size), constant_values=np.inf))
     ranges = _triangle_tile_ranges(tris, f(cam_c), f(R), b(col_lo), b(col_hi), b(row_lo), b(row_hi),
                                    jax.device_put(np.int32(ntx)), jax.device_put(np.int32(nty)))
-    return d, cam_c, ranges, ntx, nty
+    return d, cam_c, tris, ranges, ntx, nty
 
 
 def tile_pair_count(geom: Geometry, camera: Camera) -> Int[Array, " T"]:
     """How many screen tiles each triangle is binned to ``(T,)`` (the rasteriser's work is the sum)."""
-    return _setup(geom, camera)[2][3][:geom.num_triangles]
+    return _setup(geom, camera)[3][3][:geom.num_triangles]
 
 
 def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
@@ -274,8 +274,7 @@ def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
     iterative ``cv2.undistortPoints`` of the pixel grid), binned into 16x16 tiles.
     """
     H, W = camera.height, camera.width
-    tris = _padded_triangles(geom)
-    d, cam_c, (c0, r0, nc, count), ntx, nty = _setup(geom, camera, tris)
+    d, cam_c, tris, (c0, r0, nc, count), ntx, nty = _setup(geom, camera)
     Hp, Wp = nty * TILE, ntx * TILE
     R = camera.R
     f = lambda a: jnp.asarray(np.asarray(a, np.float32))

@@ -145,7 +145,7 @@ def test_pair_list_padded_to_its_bucket_bins_the_same_and_shares_one_program():
     poses = ([4.0, -5.0, 3.0], [4.5, -5.5, 3.2], [2.0, -3.0, 1.5])  # 127, 120 and 192 pairs
     for eye in poses:
         cam = look_at_camera(eye, [0.0, 0.0, 0.3], 160, 120, 140.0)
-        _, _, (c0, r0, nc, count), ntx, nty = raster._setup(geom, cam)
+        _, _, _, (c0, r0, nc, count), ntx, nty = raster._setup(geom, cam)
         total = int(np.sum(np.asarray(count)))
         bucket = raster.size_bucket(total)
         assert total <= bucket <= max(64, 1.25 * total)
