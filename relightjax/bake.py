@@ -24,6 +24,7 @@ from .irradiance import (Surface, bucket_size, combine, pad_host, point_term, so
 from .lamp import lamp_samples, lamp_term
 from .lights import Lighting, point_internal, point_radii
 from .raster import GBuffer
+from .xla import jit
 
 if TYPE_CHECKING:
     from .transport import Indirect
@@ -92,10 +93,10 @@ def point_light_internal(geom: Geometry, lighting: Lighting, j: int) -> Float[Ar
     return point_internal(lighting, j, geom.centre, geom.scale)
 
 
-_soft = jax.jit(soft_sun_term)
-_point = jax.jit(point_term, static_argnames=("shadows",))
-_sky = jax.jit(sky_visibility)
-_combine = jax.jit(combine)
+_soft = jit(soft_sun_term)
+_point = jit(point_term, static_argnames=("shadows",))
+_sky = jit(sky_visibility)
+_combine = jit(combine)
 
 
 def bake_surface(surf: Surface, geom: Geometry, lighting: Lighting, options: BakeOptions = BakeOptions(),
@@ -145,7 +146,7 @@ def _bake_surface_at(surf: Surface, geom: Geometry, lighting: Lighting, options:
     return I.T, sky, sun_terms, point_terms
 
 
-_lamp = jax.jit(lamp_term)
+_lamp = jit(lamp_term)
 
 
 def point_light_term(surf: Surface, geom: Geometry, lighting: Lighting, j: int, options: BakeOptions):

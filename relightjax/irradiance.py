@@ -27,6 +27,7 @@ from .sampling import fibonacci_sphere, tangent_frame
 
 if TYPE_CHECKING:
     from .accel import ShadowIndex
+from .xla import jit
 from .shadow import occluded_directional_soa, occluded_toward_point_soa, offset_points_soa
 
 
@@ -162,7 +163,7 @@ def sun_term(surf: Surface, direction: Float[Array, "3"], geom: Geometry, shadow
 
 # one compiled sun term for every host-side caller (the light fit, its diagnostics, the crude
 # estimate): separate jit wrappers of the same function compile the same program once each
-sun_term_jit = jax.jit(sun_term, static_argnames=("shadows",))
+sun_term_jit = jit(sun_term, static_argnames=("shadows",))
 
 
 def _occluded_directional(surf: Surface, direction, geom: Geometry):

@@ -27,7 +27,6 @@ sizes share the compiled programs.
 
 from __future__ import annotations
 
-import functools
 
 import equinox as eqx
 import jax
@@ -38,6 +37,7 @@ from jaxtyping import Array, Float, Int
 from .camera import Camera
 from .geometry import Geometry
 from .shadow import cone_coeffs
+from .xla import jit
 
 TILE = 16
 CAND_BLOCK = 32
@@ -88,7 +88,7 @@ def _tile_boxes(xy: np.ndarray, tile: int):
     return col_lo, col_hi, row_lo, row_hi
 
 
-@jax.jit
+@jit
 def _triangle_tile_ranges(geom: Geometry, cam_c, R, col_lo, col_hi, row_lo, row_hi, ntx, nty):
     """Per triangle ``(c0, r0, nc, count)``: its first tile column and row, its number of tile
     columns and of tiles. The tile bounds may be padded past the ``ntx`` columns and ``nty`` rows
@@ -172,7 +172,7 @@ def _padded_triangles(geom: Geometry) -> Geometry:
                     part=z(geom.part), orient=z(geom.orient), centre=(0.0, 0.0, 0.0), scale=1.0, short_loop=0)
 
 
-@functools.partial(jax.jit, static_argnames=("total", "ntiles"))
+@jit(static_argnames=("total", "ntiles"))
 def _bin_pairs(c0, r0, nc, count, ntx, total, ntiles):
     """The pairs sorted by tile: ``(tri_sorted (total,), tile_start, tile_count (ntiles,))``,
     tiles numbered ``row * ntx + column`` (``ntx`` traced: one program for every image width).
@@ -194,7 +194,7 @@ def _bin_pairs(c0, r0, nc, count, ntx, total, ntiles):
     return tri_sorted, tile_start, tile_count
 
 
-@jax.jit
+@jit
 def _camera_coeffs(geom: Geometry, cam_c):
     nab, nbc, nca, ok = cone_coeffs(geom, cam_c)
     # (T, 13): the three edge normals, the unit normal, and the plane distance w - n.C (zero
@@ -203,7 +203,7 @@ def _camera_coeffs(geom: Geometry, cam_c):
     return jnp.concatenate([nab, nbc, nca, geom.normal, num[:, None]], axis=1)
 
 
-@jax.jit
+@jit
 def _raster_tiles(coeffs, tri_sorted, tile_start, tile_count, dirs_tiles):
     """dirs_tiles (NT, TILE*TILE, 3) -> the nearest hit's ``(t, tri)`` per pixel."""
     pad = jnp.full((CAND_BLOCK,), -1, jnp.int32)
@@ -295,7 +295,7 @@ def rasterize(geom: Geometry, camera: Camera) -> GBuffer:
     return _assemble(tris, frame, f(cam_c), f(R), f(d[:H, :W]), untile(t), untile(tri))
 
 
-@jax.jit
+@jit
 def _assemble(geom: Geometry, frame, cam_c, R, D, t, tri):
     scale, centre = frame
     valid = tri >= 0

@@ -26,7 +26,6 @@ Policy (documented in ``docs/method.md`` and tested):
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import equinox as eqx
 import jax
@@ -42,6 +41,7 @@ from .irradiance import Surface, combine, point_term, sun_term
 from .lights import Lighting
 from .raster import GBuffer
 from .transport import Transport, combine_indirect
+from .xla import jit
 
 RELIABLE_REL = 1e-2
 DELTA_REL = 1e-3
@@ -342,7 +342,7 @@ def check_finite(lighting: Lighting) -> Lighting:
 # plain jax.jit (the Relighter and Lighting are pytrees with their static parts marked): with
 # eqx.filter_jit, XLA:CPU wrote the (H, W, 3) output through a transposed layout and an extra
 # copy, 3x the intensity-only frame time at 1 MP (benchmarks/peers.py measures both)
-@functools.partial(jax.jit, static_argnames=("return_aux",))
+@jit(static_argnames=("return_aux",))
 def _relight(r: Relighter, lighting: Lighting, return_aux: bool):
     H, W = r.shape
     img = lambda x: jnp.moveaxis(x[:, :H * W].reshape(3, H, W), 0, -1)  # (3, Np) -> (H, W, 3), fused
@@ -356,8 +356,8 @@ def _relight(r: Relighter, lighting: Lighting, return_aux: bool):
     return img(relit), aux
 
 
-_irradiance_stats = jax.jit(Relighter._irradiance_stats)
-_indirect_irradiance = jax.jit(Relighter._indirect_irradiance)
+_irradiance_stats = jit(Relighter._irradiance_stats)
+_indirect_irradiance = jit(Relighter._indirect_irradiance)
 
 
 def _checked(fn, *args):

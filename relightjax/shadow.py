@@ -36,6 +36,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from .geometry import Geometry
+from .xla import jit
 
 UNROLL_MAX = 96
 BLOCK = 32
@@ -50,7 +51,7 @@ OFFSET_ULPS = 64.0
 OFFSET_REL = 2e-5
 
 
-@jax.jit
+@jit
 def offset_points_soa(points: Float[Array, "3 N"], normals: Float[Array, "3 N"],
                       tri: Int[Array, " N"] | None = None, geom: Geometry | None = None) -> Float[Array, "3 N"]:
     """Move ray origins ``(3, N)`` (internal frame) off their surface along the unit normals

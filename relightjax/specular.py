@@ -34,6 +34,7 @@ from .bake import point_light_internal
 from .geometry import Geometry
 from .irradiance import Surface, point_term, sun_term
 from .lights import Lighting
+from .xla import jit
 
 __all__ = ["SpecularParams", "specular_pass", "specular_pass_jit", "blinn_phong_lobe", "view_directions", "glossy_relight",
            "shininess_from_roughness"]
@@ -126,7 +127,7 @@ def view_directions(positions_world, camera_centre) -> np.ndarray:
     return (d / np.where(nrm > 0, nrm, 1.0)).T.astype(np.float32)
 
 
-specular_pass_jit = eqx.filter_jit(specular_pass)  # compiled once per shape for glossy_relight's chunks
+specular_pass_jit = jit(specular_pass)  # compiled once per shape for glossy_relight's chunks
 
 
 def glossy_relight(relighter, prepared, lighting: Lighting, specular_params: SpecularParams | None):

@@ -32,6 +32,7 @@ from .irradiance import Surface
 from .lights import Lighting
 from .raster import GBuffer
 from .relight import Relighter
+from .xla import jit
 
 _LUM = np.array([0.2126, 0.7152, 0.0722], np.float32)
 
@@ -62,7 +63,7 @@ class VertexRelighter(eqx.Module):
         return _vertex_relight(self, lighting)
 
 
-@eqx.filter_jit
+@jit
 def _vertex_relight(vr: VertexRelighter, lighting: Lighting):
     ratio_v = vr.inner(lighting).reshape(-1, 3)  # inner photo is 1: A = 1/I_o
     ratio = jnp.einsum("hwk,hwkc->hwc", vr.weight, ratio_v[vr.vertex])

@@ -10,12 +10,12 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
 
+from relightjax import xla
 from relightjax.accel import MIN_TRIANGLES, SB, TB, build_index, occluded_directional_indexed
 from relightjax.bake import BakeOptions, bake, surface_from_gbuffer
 from relightjax.geometry import prepare_geometry
@@ -26,9 +26,9 @@ from relightjax.relight import Relighter
 from scenes import box, concat, look_at_camera, quad
 from test_shadow import grid_targets, SUN_DIRS
 
-_sun = jax.jit(sun_term)
-_occ = jax.jit(occluded_directional_indexed)
-_sky = jax.jit(sky_visibility)
+_sun = xla.jit(sun_term)
+_occ = xla.jit(occluded_directional_indexed)
+_sky = xla.jit(sky_visibility)
 
 
 def unit(v):
@@ -165,7 +165,7 @@ def test_blocks_cover_every_triangle_once(clutter):
     np.testing.assert_array_equal(np.sort(ids[ids >= 0]), np.arange(geom.num_triangles))
 
 
-_point = jax.jit(point_term)
+_point = xla.jit(point_term)
 
 
 @pytest.mark.parametrize("tiles", [True, False])
@@ -192,7 +192,7 @@ def test_point_light_watertight_on_edges_like_brute_force():
         surf = Surface.from_points(p, n, offset=False)
         from relightjax.accel import occluded_toward_point_indexed
 
-        occ = np.asarray(jax.jit(occluded_toward_point_indexed)(build_index(surf, geom), jnp.asarray(light)))
+        occ = np.asarray(xla.jit(occluded_toward_point_indexed)(build_index(surf, geom), jnp.asarray(light)))
         assert occ.all(), f"{(~occ).sum()} of {occ.size} seam rays toward a point light leak"
 
 
@@ -295,9 +295,9 @@ def test_light_space_packets_equal_brute_force_bit_for_bit(clutter, monkeypatch,
     cached = surf.with_index(geom, gb.shape, force=True)
     monkeypatch.setattr(accel, "LIGHT_DIR", None)
     active = np.asarray(surf.valid) & (np.asarray(d) @ np.asarray(surf.normal) > 0)
-    brute = np.asarray(jax.jit(occluded_directional_soa)(surf.position, d, geom, surf.tri, jnp.asarray(active)))
-    resort = jax.jit(functools.partial(occluded_directional_indexed, resort=True))
-    early = jax.jit(functools.partial(occluded_directional_indexed, early_exit=True, worklist=False))  # EARLY_EXIT
+    brute = np.asarray(xla.jit(occluded_directional_soa)(surf.position, d, geom, surf.tri, jnp.asarray(active)))
+    resort = xla.jit(functools.partial(occluded_directional_indexed, resort=True))
+    early = xla.jit(functools.partial(occluded_directional_indexed, early_exit=True, worklist=False))  # EARLY_EXIT
     for name, occ in (("cached", _occ(cached.index, d)), ("per frame", resort(tiles.index, d)),
                       ("tiles, early exit", early(tiles.index, d))):
         occ = np.asarray(occ)
@@ -335,13 +335,13 @@ def test_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monkeypatc
     d = jnp.asarray(unit([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)]))
     tiles = surf.with_index(geom, gb.shape, force=True)
     active = np.asarray(surf.valid) & (np.asarray(d) @ np.asarray(surf.normal) > 0)
-    brute = np.asarray(jax.jit(occluded_directional_soa)(surf.position, d, geom, surf.tri, jnp.asarray(active)))
-    batched = np.asarray(jax.jit(functools.partial(occluded_directional_indexed, worklist=False))(tiles.index, d))
+    brute = np.asarray(xla.jit(occluded_directional_soa)(surf.position, d, geom, surf.tri, jnp.asarray(active)))
+    batched = np.asarray(xla.jit(functools.partial(occluded_directional_indexed, worklist=False))(tiles.index, d))
     np.testing.assert_array_equal(batched[active], brute[active])
     assert brute[active].sum() > 20
     _assert_worklist_equals(occluded_directional_indexed, tiles.index, d, active, brute, batched, monkeypatch)
     assert accel.WORKLIST  # the default for suns: sun_term through the index is brute force's
-    np.testing.assert_array_equal(np.asarray(jax.jit(sun_term)(tiles, d, geom)), np.asarray(_sun(surf, d, geom)))
+    np.testing.assert_array_equal(np.asarray(xla.jit(sun_term)(tiles, d, geom)), np.asarray(_sun(surf, d, geom)))
 
 
 def _assert_worklist_equals(query, index, light, active, brute, batched, monkeypatch):
@@ -360,7 +360,7 @@ def _assert_worklist_equals(query, index, light, active, brute, batched, monkeyp
             assert shadowed_packets > 4 * cap, (shadowed_packets, cap)
             monkeypatch.setattr(worklist, "CAP", cap)
             monkeypatch.setattr(worklist, "CHUNK", chunk)
-        occ = np.asarray(jax.jit(functools.partial(query, worklist=True))(index, light))
+        occ = np.asarray(xla.jit(functools.partial(query, worklist=True))(index, light))
         assert not occ[~active].any()
         np.testing.assert_array_equal(occ, batched, err_msg=f"cap {cap}, chunk {chunk}")
 
@@ -385,8 +385,8 @@ def test_point_worklist_equals_brute_force_and_batched_bit_for_bit(clutter, monk
     tiles = surf.with_index(geom, gb.shape, force=True)
     p = np.asarray(surf.position)
     active = np.asarray(surf.valid) & (np.einsum("kn,kn->n", np.asarray(surf.normal), p - np.asarray(L)[:, None]) < 0)
-    brute = np.asarray(jax.jit(occluded_toward_point_soa)(surf.position, L, geom, surf.tri))
-    batched = np.asarray(jax.jit(functools.partial(occluded_toward_point_indexed, worklist=False))(tiles.index, L))
+    brute = np.asarray(xla.jit(occluded_toward_point_soa)(surf.position, L, geom, surf.tri))
+    batched = np.asarray(xla.jit(functools.partial(occluded_toward_point_indexed, worklist=False))(tiles.index, L))
     np.testing.assert_array_equal(batched[active], brute[active])
     assert brute[active].sum() > 20
     assert (~brute[active]).sum() > 20 or where == "inside the sphere"  # there every sample is in its shadow
@@ -419,8 +419,8 @@ def test_point_closed_cull_in_a_closed_room_equals_brute_force(inward):
     gb = rasterize(geom, look_at_camera([-2.5, -2.5, 2.5], [1, 1, 0.5], 96, 72, 60.0))
     surf = surface_from_gbuffer(gb)
     idx = surf.with_index(geom, gb.shape, force=True).index
-    brute = jax.jit(occluded_toward_point_soa)
-    ind = {(wl, cc): jax.jit(functools.partial(occluded_toward_point_indexed, worklist=wl, closed_cull=cc))
+    brute = xla.jit(occluded_toward_point_soa)
+    ind = {(wl, cc): xla.jit(functools.partial(occluded_toward_point_indexed, worklist=wl, closed_cull=cc))
            for wl in (True, False) for cc in (True, False)}
     part = np.asarray(P)[np.where(np.asarray(idx.bid) >= 0, np.asarray(idx.bid), 0)]
     real = np.asarray(idx.bid) >= 0

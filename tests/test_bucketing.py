@@ -5,12 +5,12 @@ with the same functions run at the exact count."""
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from scenes import box_on_plane
 
+from relightjax import xla
 from relightjax.bake import BakeOptions, bake_surface
 from relightjax.geometry import prepare_geometry
 from relightjax.irradiance import (
@@ -67,13 +67,13 @@ def test_padded_bake_equals_the_exact_count(n):
     assert I.shape == (n, 3) and sky.shape == (n,) and suns.shape == (1, n) and points.shape == (1, n)
     # the same terms at the exact count (jitted as the bake's are)
     dirs = jnp.asarray(sun_cone_samples(lighting.sun_direction[0], 2.0, 8, opts.seed + 1000))
-    np.testing.assert_array_equal(np.asarray(suns[0]), np.asarray(jax.jit(soft_sun_term)(surf, dirs, geom)))
+    np.testing.assert_array_equal(np.asarray(suns[0]), np.asarray(xla.jit(soft_sun_term)(surf, dirs, geom)))
     sdirs = jnp.asarray(sphere_directions(8, opts.seed))
-    np.testing.assert_array_equal(np.asarray(sky), np.asarray(jax.jit(sky_visibility)(surf, sdirs, geom)))
+    np.testing.assert_array_equal(np.asarray(sky), np.asarray(xla.jit(sky_visibility)(surf, sdirs, geom)))
     from relightjax.bake import point_light_internal
 
     pos = point_light_internal(geom, lighting, 0)
-    np.testing.assert_array_equal(np.asarray(points[0]), np.asarray(jax.jit(point_term)(surf, pos, geom)))
+    np.testing.assert_array_equal(np.asarray(points[0]), np.asarray(xla.jit(point_term)(surf, pos, geom)))
     # the box shades part of the ground, and the invalid samples are zero
     s = np.asarray(suns[0])
     assert 0 < np.sum(s[valid] == 0) < 0.5 * n and np.all(s[~valid] == 0) and np.all(np.asarray(I)[~valid] == 0)

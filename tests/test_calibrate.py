@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from relightjax import xla
 from relightjax.bake import BakeOptions, bake
 from relightjax.calibrate import NotIdentifiable, card_pixels, crude_estimate, fit_lighting
 from relightjax.calibrate import card_model as _card_model
@@ -385,7 +386,7 @@ def test_the_covariance_jacobian_is_taken_to_the_chart_of_the_answer(scene):
     y = {"t": t, "la": jnp.log(jnp.asarray(TRUE.ambient)), "ls": jnp.log(jnp.asarray(TRUE.sun_irradiance[0]))}
     width = jnp.float32(9 * data.footprint)
     w = jnp.asarray(data.weight)
-    jac = jax.jit(_fit._jacobian)
+    jac = xla.jit(_fit._jacobian)
 
     def args_at(c):
         d_sub, g_sub, nb = _fit._subset(data, geom, np.arange(geom.num_triangles))

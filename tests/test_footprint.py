@@ -3,11 +3,11 @@ box filter of the pixel (and the sun's disc) instead of the centre sample."""
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from relightjax import xla
 from relightjax.bake import BakeOptions, bake, surface_from_gbuffer
 from relightjax.footprint import FrameFootprint, PixelRays, point_term_footprint, sun_term_footprint
 from relightjax.geometry import prepare_geometry
@@ -131,9 +131,9 @@ def disc_lit(xy, theta_deg, diameter_deg, n=4096, seed=1):
 
 # the geometry and rays as arguments, not as constants of a closure: XLA folding a closure's
 # arrays took 5.0 s to compile the lamp's footprint term against 2.2 s with them as arguments
-_sun_fp = jax.jit(lambda s, d, a, geom, shape, rays, fp: sun_term_footprint(s, d / jnp.linalg.norm(d), a, geom, shape,
+_sun_fp = xla.jit(lambda s, d, a, geom, shape, rays, fp: sun_term_footprint(s, d / jnp.linalg.norm(d), a, geom, shape,
                                                                             rays, fp), static_argnums=(4, 6))
-_point_fp = jax.jit(point_term_footprint, static_argnums=(3, 5))
+_point_fp = xla.jit(point_term_footprint, static_argnums=(3, 5))
 
 
 def footprint_terms(geom, cam, fp, lights, index=None):

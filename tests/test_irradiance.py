@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from relightjax import xla
 from relightjax.bake import BakeOptions, bake_surface
 from relightjax.geometry import prepare_geometry
 from relightjax.irradiance import (Surface, point_term, sky_visibility, soft_sun_term, sphere_directions,
@@ -27,10 +27,10 @@ from relightjax.irradiance import (Surface, point_term, sky_visibility, soft_sun
 from relightjax.lights import Lighting
 from scenes import concat, quad
 
-_sun = jax.jit(sun_term, static_argnames=("shadows",))
-_point = jax.jit(point_term, static_argnames=("shadows",))
-_soft = jax.jit(soft_sun_term)
-_sky = jax.jit(sky_visibility)
+_sun = xla.jit(sun_term, static_argnames=("shadows",))
+_point = xla.jit(point_term, static_argnames=("shadows",))
+_soft = xla.jit(soft_sun_term)
+_sky = xla.jit(sky_visibility)
 
 UP = np.array([0.0, 0.0, 1.0])
 

@@ -3,11 +3,11 @@ frame with one shadow model (relightjax.lamp)."""
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from relightjax import xla
 from relightjax.bake import BakeOptions, bake, point_light_internal, surface_from_gbuffer
 from relightjax.errors import SceneError
 from relightjax.footprint import FrameFootprint, PixelRays
@@ -25,8 +25,8 @@ from scenes import concat, look_at_camera, quad
 # jitted as the bake and the Relighter run them (called eagerly, their scans and conds compiled
 # as separate programs and the rest ran op by op: ~700 small programs in this file); geometry
 # and rays as arguments (a closure's constants took XLA 5.0 s to compile, these 2.2 s)
-point_term_footprint = jax.jit(_point_term_footprint, static_argnums=(3, 5))
-lamp_term = jax.jit(_lamp_term)
+point_term_footprint = xla.jit(_point_term_footprint, static_argnums=(3, 5))
+lamp_term = xla.jit(_lamp_term)
 
 LAMP = np.array([-3.0, 0.0, 3.0])
 RADIUS = 0.3

@@ -18,12 +18,12 @@ import dataclasses
 import functools
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
 
+from relightjax import xla
 from relightjax.bake import surface_from_gbuffer
 from relightjax.geometry import prepare_geometry
 from relightjax.irradiance import Surface, sun_term
@@ -31,11 +31,11 @@ from relightjax.raster import rasterize
 from relightjax.shadow import UNROLL_MAX, any_hit, occluded_directional_soa, occluded_toward_point_soa
 from scenes import box, box_on_plane, concat, look_at_camera, quad
 
-_any_hit = jax.jit(any_hit)
+_any_hit = xla.jit(any_hit)
 # (N, 3) points, as the tests build them; the library takes (3, N)
-_directional = jax.jit(lambda p, d, g, *a: occluded_directional_soa(p.T, d, g, *a))
-_toward = jax.jit(lambda p, q, g, *a: occluded_toward_point_soa(p.T, q, g, *a))
-_sun = jax.jit(sun_term, static_argnames=("shadows",))
+_directional = xla.jit(lambda p, d, g, *a: occluded_directional_soa(p.T, d, g, *a))
+_toward = xla.jit(lambda p, q, g, *a: occluded_toward_point_soa(p.T, q, g, *a))
+_sun = xla.jit(sun_term, static_argnames=("shadows",))
 
 
 def frame_free(geom):
@@ -49,7 +49,7 @@ def _xla_contracts_fma() -> bool:
     """True where XLA:CPU fuses ``a*b - c*d`` into ``fma(a, b, -c*d)``: then ``a*b - c*d`` is no
     longer the exact negation of ``c*d - a*b``, which is what the library's watertightness
     argument (module docstring of relightjax.shadow) relies on."""
-    f = jax.jit(lambda a, b, c, d: a * b - c * d)  # one kernel, as for the edges of a mesh
+    f = xla.jit(lambda a, b, c, d: a * b - c * d)  # one kernel, as for the edges of a mesh
     a, b, c, d = (jnp.asarray(x) for x in np.random.default_rng(0).uniform(-1, 1, (4, 4096)).astype(np.float32))
     return bool(np.any(np.asarray(f(a, b, c, d)) != -np.asarray(f(c, d, a, b))))
 

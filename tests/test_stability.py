@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from relightjax import xla
 from relightjax.bake import BakeOptions, bake, surface_from_gbuffer, to_internal_points
 from relightjax.geometry import prepare_geometry
 from relightjax.irradiance import Surface, point_term, soft_sun_term, sun_cone_samples, sun_term
@@ -50,10 +51,10 @@ LO = Lighting.create(ambient=[0.5, 0.6, 0.8], suns=[SUN_O])
 LN = Lighting.create(ambient=[0.3, 0.3, 0.35], suns=[([-0.9, 0.2, 0.6], [2.0, 1.5, 1.0])],
                      points=[([0.5, -1.5, 1.2], [4.0, 4.0, 3.0])])
 
-_sun = jax.jit(sun_term, static_argnames=("shadows",))
-_point = jax.jit(point_term, static_argnames=("shadows",))
-_directional = jax.jit(lambda p, d, g, *a: occluded_directional_soa(p.T, d, g, *a))
-_any_hit = jax.jit(any_hit)
+_sun = xla.jit(sun_term, static_argnames=("shadows",))
+_point = xla.jit(point_term, static_argnames=("shadows",))
+_directional = xla.jit(lambda p, d, g, *a: occluded_directional_soa(p.T, d, g, *a))
+_any_hit = xla.jit(any_hit)
 
 
 def unit(v):
@@ -186,7 +187,7 @@ def test_sun_through_the_horizon_is_finite_continuous_and_zero_below():
     radius = 0.53 / 2
     for el in (-0.3, -radius, 0.0, radius, 0.3):
         dirs = jnp.asarray(sun_cone_samples(sun_dir(el), 0.53, 64, 0))
-        soft = np.asarray(jax.jit(soft_sun_term)(surf, dirs, geom))
+        soft = np.asarray(xla.jit(soft_sun_term)(surf, dirs, geom))
         hi = max(0.0, math.sin(math.radians(el + radius)))
         assert np.all(np.isfinite(soft)) and np.all(soft >= 0) and np.all(soft <= hi + 1e-7), el
         if el + radius <= 0:
@@ -694,7 +695,7 @@ def test_relit_gradients_are_finite_and_match_finite_differences(world, relighte
     def loss(x, mask):
         return jnp.sum(wimg * mask * relighter(_lt(**x)))
 
-    loss_j = jax.jit(loss)
+    loss_j = xla.jit(loss)
     ones = jnp.ones(gb.shape + (1,), jnp.float32)
     with jax.debug_nans(True):
         g = jax.grad(loss)(x0, ones)

@@ -18,13 +18,14 @@ from ..irradiance import sun_term, sun_term_jit
 from ..lights import Lighting
 from ..raster import GBuffer
 from ..sampling import hemisphere_grid, spiral_cap
+from ..xla import jit
 from ._model import linear_light_costs, linear_light_fit
 from ._types import CardData, NotIdentifiable
 
 __all__ = ["CrudeResult", "crude_estimate", "grid_search", "refine_direction", "terms_and_costs"]
 
 
-_sun_terms_batch = jax.jit(jax.vmap(lambda s, surf, geom: sun_term(surf, s, geom), in_axes=(0, None, None)))
+_sun_terms_batch = jit(jax.vmap(lambda s, surf, geom: sun_term(surf, s, geom), in_axes=(0, None, None)))
 
 
 def terms_and_costs(dirs, data: CardData, geom: Geometry):

@@ -7,7 +7,6 @@ import dataclasses
 import math
 from collections.abc import Callable
 
-import equinox as eqx
 import jax
 import jax.flatten_util
 import jax.numpy as jnp
@@ -20,6 +19,7 @@ from ..geometry import Geometry
 from ..irradiance import sun_term_jit
 from ..lights import Lighting, safe_normalize
 from ..shadow import orthonormal_basis
+from ..xla import jit
 from ._crude import grid_search, refine_direction
 from ._indirect import hidden_sun_at, linearised_hidden
 from ._model import OCCLUDER_BLOCK, card_model, card_radiance, linear_light_fit
@@ -122,7 +122,7 @@ class _LevenbergMarquardt(optx.AbstractGaussNewton):
         return state.terminate | (small & (state.num_accepted_steps > 0)), state.result
 
 
-@eqx.filter_jit
+@jit(static_argnames=("rtol", "max_steps"))
 def _solve(y0, s0, width, w, data, geom, n_blocks, scale, hmap, rtol, max_steps):
     # the damped step through a QR of the (3 M, 8) Jacobian (optimistix's default). The 8 x 8 normal
     # equations (lx.Normal(lx.Cholesky())) were 6.5x faster a step on the demo card at the same
@@ -242,7 +242,7 @@ def _jacobian(y, args):
 
 
 # ``(s, ds/dt (3, 2))`` of the chart at ``s0`` at ``t``
-_chart_jacobian = jax.jit(lambda s0, t: (_chart(s0)(t), jax.jacfwd(_chart(s0))(t)))
+_chart_jacobian = jit(lambda s0, t: (_chart(s0)(t), jax.jacfwd(_chart(s0))(t)))
 
 
 def _rechart(J: np.ndarray, s0, t, index: dict) -> np.ndarray:

@@ -5,7 +5,6 @@ transport's host ray caster), not a kernel of their own."""
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,6 +15,7 @@ from ..irradiance import Surface, sun_term
 from ..raster import GBuffer
 from ..sampling import cosine_directions
 from ..transport import RayCaster
+from ..xla import jit
 from ._types import CardData, Indirect
 
 __all__ = ["indirect_light", "hidden_sun", "linearised_hidden", "hidden_sun_at"]
@@ -211,7 +211,7 @@ def hidden_sun(ind: Indirect, s, geom: Geometry, linearise_at=None):
 
 # the host-side callers' hidden-point sun terms (the light fit, its diagnostics, the direction
 # uncertainty): one compiled program for all (eager, every call ran op by op)
-linearised_hidden = eqx.filter_jit(lambda ind, s0, geom: hidden_sun(ind, None, geom, linearise_at=s0))
+linearised_hidden = jit(lambda ind, s0, geom: hidden_sun(ind, None, geom, linearise_at=s0))
 
 
 def hidden_sun_at(ind: Indirect, s, geom: Geometry) -> np.ndarray:

@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -36,6 +35,7 @@ from ..lights import Lighting
 from ..raster import GBuffer
 from . import diagnostics
 from .sun_search import LUMA, SceneSamples, scene_samples, search_sun
+from ..xla import jit
 
 # SceneSamples, scene_samples and search_sun live in .sun_search and stay importable from here
 __all__ = ["SceneFit", "SceneSamples", "fit_scene_lighting", "scene_samples", "search_sun", "sun_sky_ratio"]
@@ -113,7 +113,7 @@ def _points_surface(gb: GBuffer, pix, geom):
     return surf.padded(max(1024, 1 << (len(pix) - 1).bit_length()) - len(pix))
 
 
-sky_visibility_jit = jax.jit(sky_visibility)
+sky_visibility_jit = jit(sky_visibility)
 
 
 def photo_gather(photo, usable, gb: GBuffer, geom: Geometry, camera, pix, rays: int = 64, seed: int = 0):

@@ -27,6 +27,7 @@ from ..geometry import Geometry
 from ..irradiance import Surface, sun_term
 from ..raster import GBuffer
 from ..sampling import hemisphere_grid, spiral_cap
+from ..xla import jit
 
 __all__ = ["DIR_CHUNK", "LUMA", "PRUNE_REL", "SAMPLE_CHUNK", "SceneSamples", "direction_costs", "part_fit_cost",
            "scene_samples", "search_sun"]
@@ -123,7 +124,7 @@ def _sums(dirs, surf, geom, yl, seg, num_parts):
 
 # compiled once per sample-chunk shape and mesh, shared by every fit (``geom`` is an argument, not a
 # constant closed over, so a second fit on the same scene or a mesh of the same size does not recompile)
-_sums_jit = jax.jit(_sums, static_argnames=("num_parts",))
+_sums_jit = jit(_sums, static_argnames=("num_parts",))
 
 
 def _chunks(samp: SceneSamples):

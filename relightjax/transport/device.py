@@ -12,6 +12,7 @@ from jaxtyping import Array, Float, Int
 
 from ..geometry import Geometry
 from ..irradiance import Surface
+from ..xla import jit
 from .layout import Layout
 from .solve import incident_operator
 
@@ -251,4 +252,4 @@ def combine_indirect(weights: Float[Array, "L 3"], terms: Float[Array, "L 3 N"])
     return out
 
 
-indirect_pass = eqx.filter_jit(lambda tr, d: tr.indirect(d))
+indirect_pass = jit(lambda tr, d: tr.indirect(d))

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import datetime
-import functools
 import os
 import threading
 import time
@@ -46,6 +45,7 @@ from ..errors import SceneError
 from ..lights import Lighting
 from ..scene import lighting_to_yaml_dict, parse_lighting
 from .messages import EXPOSURE_RANGE, MODES, MessageError, parse_message, parse_params  # noqa: F401 - re-exported
+from ..xla import jit
 
 Send = Callable[[dict, "bytes | None"], None]
 
@@ -57,7 +57,7 @@ def _srgb_encode(x):
     return jnp.where(x <= 0.0031308, 12.92 * x, 1.055 * pw - 0.055)
 
 
-@functools.partial(jax.jit, static_argnames=("mode", "bgr"))
+@jit(static_argnames=("mode", "bgr"))
 def frame_u8(relighter, photo, lighting: Lighting, exposure, mode: str = "relit", bgr: bool = False):
     """One displayed frame: ``(H, W, 3) uint8`` sRGB of the relit image (``mode='relit'``), the
     photo (``'original'``) or the ratio map ``I_r / I_o`` shown as ``ratio / 2`` (so 1 is mid

@@ -3,7 +3,6 @@ the frame, a lower-resolution ratio upsampled in the frame, and their timing."""
 
 from __future__ import annotations
 
-import functools
 import math
 
 import jax
@@ -11,6 +10,7 @@ import numpy as np
 
 from ...scene import resized_scene
 from ...timing import timed_calls
+from ...xla import jit
 
 
 def scaled_scene(scene, k: int):
@@ -44,7 +44,7 @@ def _soft_sun_scan(surf, dirs, geom):
     return acc / dirs.shape[0]
 
 
-@functools.partial(jax.jit, static_argnames=("reuse",))
+@jit(static_argnames=("reuse",))
 def _soft_frame_core(r, lighting, dirs, reuse):
     import jax.numpy as jnp
 
@@ -85,7 +85,7 @@ def up_axis(x, k: int, axis: int):
     return jnp.stack(outs, axis + 1).reshape(shape)
 
 
-@jax.jit
+@jit
 def _ratio_up_core(r, lighting, photo):
     _, aux = r(lighting, return_aux=True)
     ratio = aux["ratio"]
