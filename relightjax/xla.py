@@ -3,10 +3,10 @@
 On the CPU, jaxlib 0.10 hands reductions (a sum, a max, a log-sum-exp over an axis) and the
 elementwise work around them to YNNPACK fusions by default. On the light fit's soft visibility,
 a log-sum-exp over 3 edges x 8 occluders x the card's pixels and its forward-mode tangents, those
-fusions were 3-12x slower than XLA's own loops: on the 10,616-pixel card a Levenberg-Marquardt
-step took 21.7 ms with them and 5.9 ms without, the residuals 3.1 against 0.7 ms, their
-Jacobian 11.4 against 2.3 ms (docs/performance.md, "Light fit"). :data:`OPTIONS` switches
-them off for each program relightjax compiles. It does not touch XLA's global flags, so the
+fusions were about 5x slower than XLA's own loops: on the 10,616-pixel card the residuals took
+3.1 ms with them and 0.7 ms without, their Jacobian 11.4 against 2.3 ms, a whole
+Levenberg-Marquardt step 21.7 against 5.9 ms (docs/performance.md, "Light fit"). :func:`options`
+switches them off for each program relightjax compiles. It does not touch XLA's global flags, so the
 user's own programs keep theirs; a relightjax function called inside the user's own ``jax.jit``
 is compiled with the user's options (pass ``compiler_options=relightjax.xla.options()`` to get
 these).
