@@ -2,7 +2,6 @@
 
 import dataclasses
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,12 +19,13 @@ from relightjax.raster import rasterize
 from relightjax.reference import shapes
 from scenes import concat, look_at_camera, quad
 
-# The model's pieces through one compiled program each (per shape): called eagerly, they and
+# The model's pieces through one compiled program each (per shape, compiled as the library
+# compiles its own: relightjax.xla): called eagerly, they and
 # the jacfwd / grad over them ran op by op, about 1,700 small programs compiled in this file.
 # jacfwd and grad of these trace the same functions, so what is checked is unchanged.
-card_model = eqx.filter_jit(_card_model)
-hidden_sun = eqx.filter_jit(_hidden_sun)
-soft_occlusion = eqx.filter_jit(_soft_occlusion)
+card_model = xla.jit(_card_model)
+hidden_sun = xla.jit(_hidden_sun)
+soft_occlusion = xla.jit(_soft_occlusion)
 
 SUN = np.array([-0.55, -0.35, 0.76]) / np.linalg.norm([-0.55, -0.35, 0.76])
 TRUE = Lighting.create(ambient=[0.6, 0.7, 0.9], suns=[(SUN, [3.0, 2.9, 2.7])])
