@@ -8,6 +8,9 @@ spheres-on-ground scene of ``relightjax.bench.synthetic_scene`` at the same size
 process of its own, so its peak resident set (``VmHWM``) is its own; frames are the medians of
 ``relightjax.bench`` (sun moved, intensity only, point added). The peer of ``on`` is ``off``
 (the paper's direct path) in the same run: the report gives both and their difference.
+Each child prepares as the command line does (``prepare(..., release_programs=True)``: the
+prepare's compiled programs dropped between its steps); ``--keep-programs`` keeps them (the
+library's default), for the difference.
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def child(scene_kind: str, mode: str, mp: float, spheres: int, subdivisions: int, frames: int, patches: int) -> dict:
+def child(scene_kind: str, mode: str, mp: float, spheres: int, subdivisions: int, frames: int, patches: int,
+          release: bool = True) -> dict:
     import dataclasses
     import math
 
@@ -44,7 +48,7 @@ def child(scene_kind: str, mode: str, mp: float, spheres: int, subdivisions: int
         orig = pl.transport_options_of
         pl.transport_options_of = lambda s: dataclasses.replace(orig(s), patches=patches)
     t0 = time.perf_counter()
-    res = bench_scene(scene, frames=frames, interreflection=mode)
+    res = bench_scene(scene, frames=frames, interreflection=mode, release_programs=release)
     out = {k: v for k, v in res.items() if not k.startswith("_") and k != "details"}
     out["wall_s"] = time.perf_counter() - t0
     out["peak_rss_gib"] = peak_rss_gib()
@@ -61,18 +65,22 @@ def main(argv=None) -> int:
     ap.add_argument("--patches", type=int, default=0, help="patch count (0: the default rule)")
     ap.add_argument("--scenes", nargs="*", default=["demo", "spheres"])
     ap.add_argument("--json")
+    ap.add_argument("--keep-programs", action="store_true",
+                    help="keep the prepare's compiled programs (the library's default; the CLI drops them)")
     ap.add_argument("--child", nargs=2, metavar=("SCENE", "MODE"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
-        print(json.dumps(child(a.child[0], a.child[1], a.mp, a.spheres, a.subdivisions, a.frames, a.patches),
+        print(json.dumps(child(a.child[0], a.child[1], a.mp, a.spheres, a.subdivisions, a.frames, a.patches,
+                               not a.keep_programs),
                          default=float))
         return 0
-    report = {"mp": a.mp, "scenes": {}}
+    report = {"mp": a.mp, "release_programs": not a.keep_programs, "scenes": {}}
     for sc in a.scenes:
         row = {}
         for mode in ("off", "on"):
             cmd = [sys.executable, __file__, "--child", sc, mode, "--mp", str(a.mp), "--spheres", str(a.spheres),
                    "--subdivisions", str(a.subdivisions), "--frames", str(a.frames), "--patches", str(a.patches)]
+            cmd += ["--keep-programs"] if a.keep_programs else []
             p = subprocess.run(cmd, capture_output=True, text=True, check=True)
             row[mode] = json.loads(p.stdout.strip().splitlines()[-1])
         off, on = row["off"], row["on"]

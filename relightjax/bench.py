@@ -229,31 +229,34 @@ def bench_lightings(scene: Scene, base: Lighting) -> dict:
             "sun_moved_deg": deg}
 
 
-def timed_prepare(scene: Scene, base: Lighting, options: BakeOptions = BakeOptions(), interreflection: str = "off"):
+def timed_prepare(scene: Scene, base: Lighting, options: BakeOptions = BakeOptions(), interreflection: str = "off",
+                  release_programs: bool = False):
     """:func:`~relightjax.pipeline.prepare` timed (wall, ``block_until_ready`` on the whole
     Relighter). Returns ``(prepared, seconds)``."""
     from .pipeline import prepare
 
     t0 = time.perf_counter()
-    prep = prepare(scene, original=base, options=options, interreflection=interreflection)
+    prep = prepare(scene, original=base, options=options, interreflection=interreflection,
+                   release_programs=release_programs)
     jax.block_until_ready(prep.relighter)
     return prep, time.perf_counter() - t0
 
 
 def bench_scene(scene: Scene, base: Lighting | None = None, frames: int = 20,
                 options: BakeOptions = BakeOptions(), cases=("sun_moved", "intensity_only", "point_added"),
-                interreflection: str = "off") -> dict:
+                interreflection: str = "off", release_programs: bool = False) -> dict:
     """:func:`run_bench` on a loaded (or synthetic, or rescaled) :class:`Scene`; returns the
     result dict and keeps the prepared pipeline under the key ``"_prepared"``.
     ``interreflection``: the mode of :func:`~relightjax.pipeline.prepare` (``off``: the paper's
-    direct model, what the peer benchmarks compare)."""
+    direct model, what the peer benchmarks compare); ``release_programs``: its option of that
+    name (the command line's ``bench`` sets it, as ``relight`` does)."""
     base = base if base is not None else scene.lighting
     if base is None:
         raise SceneError("the scene has no 'lighting' block and no --lighting was given: the benchmark needs "
                          "a base lighting to bake", path=scene.path, key="lighting")
     if int(frames) < 1:
         raise SceneError(f"expected at least 1 frame, got {frames}", key="--frames")
-    prep, bake_s = timed_prepare(scene, base, options, interreflection)
+    prep, bake_s = timed_prepare(scene, base, options, interreflection, release_programs)
     H, W = prep.gbuffer.shape
     out = {"bake_s": bake_s, "width": int(W), "height": int(H), "triangles": int(scene.mesh.num_triangles),
            "pixels": int(W * H), "valid_pixels": int(np.asarray(prep.gbuffer.valid).sum()),
@@ -285,14 +288,16 @@ def public(result: dict) -> dict:
 
 
 def run_bench(scene_path, lighting_path=None, frames: int = 20, *, options: BakeOptions = BakeOptions(),
-              scale_mp: float | None = None, json_path=None, interreflection: str = "off") -> dict:
+              scale_mp: float | None = None, json_path=None, interreflection: str = "off",
+              release_programs: bool = False) -> dict:
     """Benchmark the scene bundle at ``scene_path`` (see the module docstring).
 
     ``lighting_path``: the base lighting (default: the scene's own ``lighting``); ``scale_mp``:
     rerun at about that many megapixels (:func:`scaled_scene`); ``json_path``: also write the
     result there (atomically); ``interreflection``: ``off``/``on``/``auto``, or ``both``: the
     top level is ``off`` and ``result["interreflection"]`` the same benchmark with ``on``, in
-    the same run. Returns a JSON-serialisable dict with :data:`CONTRACT_KEYS`.
+    the same run; ``release_programs``: :func:`~relightjax.pipeline.prepare`'s option (the
+    command line sets it). Returns a JSON-serialisable dict with :data:`CONTRACT_KEYS`.
     """
     from .scene import load_lighting, load_scene
 
@@ -309,9 +314,9 @@ def run_bench(scene_path, lighting_path=None, frames: int = 20, *, options: Bake
     if interreflection not in ("off", "on", "auto", "both"):
         raise SceneError(f"expected off, on, auto or both, got {interreflection!r}", key="--interreflection")
     res = public(bench_scene(scene, base, frames, options, interreflection="off" if interreflection == "both"
-                             else interreflection))
+                             else interreflection, release_programs=release_programs))
     if interreflection == "both":
-        on = public(bench_scene(scene, base, frames, options, interreflection="on"))
+        on = public(bench_scene(scene, base, frames, options, interreflection="on", release_programs=release_programs))
         res["interreflection"] = {k: on[k] for k in on if k.startswith(("frame_ms_", "bake_s", "transport",
                                                                          "details"))}
     res["load_s"] = load_s
@@ -348,7 +353,8 @@ def run_bench_cli(args) -> int:
     if args.scale_mp is not None and not (args.scale_mp > 0 and math.isfinite(args.scale_mp)):
         raise SceneError(f"expected a positive size in megapixels, got {args.scale_mp}", key="--scale-mp")
     res = run_bench(args.scene, args.lighting, args.frames, options=BakeOptions(sun_samples=args.sun_samples),
-                    scale_mp=args.scale_mp, json_path=args.json, interreflection=args.interreflection)
+                    scale_mp=args.scale_mp, json_path=args.json, interreflection=args.interreflection,
+                    release_programs=True)
     print(f"{res['width']}x{res['height']} ({res['pixels'] / 1e6:.2f} MP), {res['triangles']} triangles, "
           f"{res['device']}, jax {res['jax_version']}, load {res['load_avg']}")
     print(f"  bake (geometry + G-buffer + bake + Relighter): {res['bake_s']:.2f} s")

@@ -142,7 +142,8 @@ def cmd_relight(args) -> int:
 
     options = _bake_options(args)
     with progress.step("preparing the scene (rasterise, bake I_o)"):
-        prep = prepare(scene, original=original, options=options, interreflection=args.interreflection)
+        prep = prepare(scene, original=original, options=options, interreflection=args.interreflection,
+                       release_programs=True)  # one prepare per process: its programs are not needed again
     relit, aux = prep.relighter(target, return_aux=True)
     from .io import write_image, write_together
 
@@ -269,7 +270,8 @@ def cmd_demo(args) -> int:
 
     options = _bake_options(args)
 
-    run_demo(args.output, options=options, frames=args.frames, interreflection=args.interreflection)
+    run_demo(args.output, options=options, frames=args.frames, interreflection=args.interreflection,
+             release_programs=True)
     return 0
 
 

@@ -28,12 +28,13 @@ def demo_scene_path() -> str:
 
 
 def run_demo(outdir: str, options: BakeOptions = BakeOptions(), frames: int = 20, scene_path: str | None = None,
-             interreflection: str = "auto") -> dict:
+             interreflection: str = "auto", release_programs: bool = False) -> dict:
     """Relight the bundled scene under each of its target lightings; write images and figures.
 
     Writes into ``outdir``: ``relit_NAME.exr`` (linear) and ``.png`` (sRGB) per target,
     ``fig3_NAME.png`` (I_o | I_r | ratio | relit), ``photo.png`` and ``summary.json`` (bake
     time, median frame time, and PSNR against the bundled Mitsuba ground truth where present).
+    ``release_programs``: :func:`~relightjax.pipeline.prepare`'s option (``relightjax demo`` sets it).
     """
     scene_path = scene_path or demo_scene_path()
     root = os.path.dirname(scene_path)
@@ -44,7 +45,7 @@ def run_demo(outdir: str, options: BakeOptions = BakeOptions(), frames: int = 20
     scene = load_scene(scene_path)
     t0 = time.perf_counter()
     with progress.step("preparing the bundled scene (rasterise, bake I_o)"):  # shown on a terminal only
-        prep = prepare(scene, options=options, interreflection=interreflection)
+        prep = prepare(scene, options=options, interreflection=interreflection, release_programs=release_programs)
         jax.block_until_ready(prep.relighter.albedo)
     bake_s = time.perf_counter() - t0
     H, W = prep.gbuffer.shape

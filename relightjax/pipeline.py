@@ -144,7 +144,7 @@ def estimate_lighting(scene: Scene, method: str = "fit", gb: GBuffer | None = No
 
 def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions = BakeOptions(),
             interreflection: str = "off", transport_options: TransportOptions | None = None,
-            frame_footprint: FrameFootprint | None = None) -> Prepared:
+            frame_footprint: FrameFootprint | None = None, release_programs: bool = False) -> Prepared:
     """Rasterise the scene's camera, bake ``I_o`` under ``original`` (default: the scene's own
     ``lighting``) and build the :class:`Relighter`.
 
@@ -157,7 +157,19 @@ def prepare(scene: Scene, original: Lighting | None = None, options: BakeOptions
     ``reflectance`` values). What was decided and measured is in ``Prepared.interreflection``.
     ``frame_footprint``: the frames' footprint mode at a new light's shadow edges
     (:class:`~relightjax.footprint.FrameFootprint`; None, the default: centre samples).
+    ``release_programs``: drop every compiled JAX program of the process between the steps
+    (``jax.clear_caches()``; yours too), so the offline steps' executables do not stay resident
+    under the next step and the frames; a later prepare in the same process compiles them again
+    (the persistent compilation cache, where enabled, reads them back). The command line's
+    ``relight``, ``demo``, ``view`` and ``bench`` prepare once per process and ask for it; the
+    default keeps them. Either way the prepare runs in :func:`relightjax.hostmem.prepare_scope`
+    (large host arrays unmapped when freed).
     """
+    with hostmem.prepare_scope(programs=release_programs):
+        return _prepare(scene, original, options, interreflection, transport_options, frame_footprint)
+
+
+def _prepare(scene, original, options, interreflection, transport_options, frame_footprint) -> Prepared:
     lo = original if original is not None else scene.lighting
     if lo is None:
         raise SceneError("the scene has no original 'lighting' block, which relighting needs",

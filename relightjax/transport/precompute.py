@@ -52,11 +52,13 @@ def build(gb, geom: Geometry, fx: float, photo, lighting, sun_terms_px, point_te
     Dm = np.einsum("lc,lm->mc", w, units_patch)
     Ds = np.einsum("lc,ls->sc", w, units_sample) if options.sample_gather else None
     t_direct = time.perf_counter() - t0
+    hostmem.release()  # the sub-samples' shadow-ray programs (hostmem.prepare_scope(programs=True))
     t0 = time.perf_counter()
     est = estimate(lay, L, ok, Dp, Dm, np.asarray(gb.part).reshape(-1), options, direct_sample=Ds)
     t_est = time.perf_counter() - t0
     if estimate_only:
         return None, lay.pixel_sky, est
+    hostmem.release()  # the estimate's (M, M) float64 solves
     t0 = time.perf_counter()
     tr = device_transport(lay, est.reflectance, samples, sample_direct=options.sample_gather)
     t_op = time.perf_counter() - t0

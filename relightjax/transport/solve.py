@@ -214,17 +214,32 @@ def _weighted_median(x, w) -> float:
     return float(x[o][min(np.searchsorted(c, 0.5 * c[-1]), len(x) - 1)])
 
 
+def _inverses(rho: np.ndarray, F64: np.ndarray):
+    """``(c, (I - diag(rho_c) F)^-1 diag(rho_c))`` float64 for each channel, one at a time, the
+    matrix inverted in place (LAPACK getrf/getri): two (M, M) float64 arrays live per channel
+    instead of the five of ``np.linalg.inv(I - rho F)`` (~0.2 GiB less at the prepare's peak for
+    2,019 patches)."""
+    from scipy.linalg import inv as _inv
+
+    M = F64.shape[0]
+    for c in range(3):
+        A = F64 * (-rho[:, c, None])
+        A.flat[:: M + 1] += 1.0
+        X = _inv(A, overwrite_a=True, check_finite=False)
+        del A
+        if not np.all(np.isfinite(X)):
+            raise NumericalError("the indirect-light operator is not finite (singular transfer)")
+        X *= rho[None, :, c]
+        yield c, X
+        del X
+
+
 def operator(rho: np.ndarray, F: np.ndarray) -> np.ndarray:
     """``(3, M, M)`` float32 ``(I - diag(rho_c) F)^-1 diag(rho_c)``."""
     M = F.shape[0]
     out = np.empty((3, M, M), np.float32)
-    I = np.eye(M, dtype=np.float64)
-    for c in range(3):
-        A = I - rho[:, c, None] * F.astype(np.float64)
-        inv = np.linalg.inv(A)
-        if not np.all(np.isfinite(inv)):
-            raise NumericalError("the indirect-light operator is not finite (singular transfer)")
-        out[c] = (inv * rho[None, :, c]).astype(np.float32)
+    for c, X in _inverses(rho, np.asarray(F, np.float64)):
+        out[c] = X
     return out
 
 
@@ -233,14 +248,9 @@ def incident_operator(rho: np.ndarray, F: np.ndarray) -> np.ndarray:
     irradiance of the patches per unit direct irradiance."""
     M = F.shape[0]
     out = np.empty((3, M, M), np.float32)
-    I = np.eye(M, dtype=np.float64)
-    F64 = F.astype(np.float64)
-    for c in range(3):
-        inv = np.linalg.inv(I - rho[:, c, None] * F64)
-        if not np.all(np.isfinite(inv)):
-            raise NumericalError("the indirect-light operator is not finite (singular transfer)")
-        out[c] = (F64 @ (inv * rho[None, :, c])).astype(np.float32)
-        del inv
+    F64 = np.asarray(F, np.float64)
+    for c, X in _inverses(rho, F64):
+        out[c] = F64 @ X
     return out
 
 

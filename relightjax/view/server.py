@@ -287,7 +287,8 @@ def cmd_view(args) -> int:
     finally:
         probe.close()
     print("preparing the scene (rasterise, bake) ...", file=sys.stderr, flush=True)
-    prep = prepare(scene, options=BakeOptions(sun_samples=args.sun_samples), interreflection=args.interreflection)
+    prep = prepare(scene, options=BakeOptions(sun_samples=args.sun_samples), interreflection=args.interreflection,
+                   release_programs=True)  # one prepare per server process
     session = ViewSession(prep, lighting=start, save_dir=args.save_dir)
     server = ViewServer(session, host=args.host, port=args.port)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
