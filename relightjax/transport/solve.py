@@ -216,9 +216,9 @@ def _weighted_median(x, w) -> float:
 
 def _inverses(rho: np.ndarray, F64: np.ndarray):
     """``(c, (I - diag(rho_c) F)^-1 diag(rho_c))`` float64 for each channel, one at a time, the
-    matrix inverted in place (LAPACK getrf/getri): two (M, M) float64 arrays live per channel
-    instead of the five of ``np.linalg.inv(I - rho F)`` (~0.2 GiB less at the prepare's peak for
-    2,019 patches)."""
+    matrix inverted in place (LAPACK getrf/getri): with ``F`` and the caller's product, at most three
+    (M, M) float64 arrays live at once, where ``np.linalg.inv(I - rho F)`` and its product held six
+    (the identity, ``F``, ``rho F``, ``A``, LAPACK's copies; 32 MiB each at 2,019 patches)."""
     from scipy.linalg import inv as _inv
 
     M = F64.shape[0]
