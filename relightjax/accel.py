@@ -1,5 +1,9 @@
 """Exact acceleration of the shadow rays for large meshes (pure JAX, jitted, no host sync).
 
+One module over 500 lines because it is one stage, the shadow index: the build and its queries
+(directional, for the sun and sky, and toward a point) share the block and packet layout below,
+which split modules would have to export.
+
 The brute-force tests of :mod:`relightjax.shadow` cost ``points x triangles``: ideal for the
 paper's crude models (tens of triangles, one fused pass), hopeless at 100k triangles. A
 :class:`ShadowIndex` makes the directional (sun and sky) rays cost roughly ``points x
